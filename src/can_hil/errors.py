@@ -1,0 +1,5 @@
+"""The one exception type the CLI turns into a one-line error and a non-zero exit."""
+
+
+class InputError(ValueError):
+    """Bad user input (scenario, controller file, option): message is shown as-is."""
