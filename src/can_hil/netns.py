@@ -137,9 +137,12 @@ def in_initial_netns() -> bool:
 class PrivateNetns:
     """Context manager owning a private network namespace ``canhil-<random>``.
 
-    On enter: ``ip netns add NS``, loopback up with multicast enabled, and routes for
-    the IPv4 (224.0.0.0/4) and IPv6 (ff00::/8) multicast ranges via ``lo``, so that
-    python-can's ``udp_multicast`` works between processes inside ``NS``.
+    On enter: ``ip netns add NS``, loopback up with multicast enabled, and a route for
+    the IPv4 multicast range (224.0.0.0/4) via ``lo``, so that python-can's
+    ``udp_multicast`` works between processes inside ``NS`` on an IPv4 group such as
+    ``239.74.163.2``. IPv6 groups do not work there: Linux does not loop IPv6
+    multicast back on ``lo`` (checked with ff15::/ff02::/ff01:: groups, with and without
+    an ``ff00::/8`` route), so the namespace carries no IPv6 multicast route.
 
     On exit (also after an exception in the body): every process still in the namespace
     gets SIGTERM, then SIGKILL after ``kill_grace_s`` seconds, and the namespace is
@@ -188,21 +191,6 @@ class PrivateNetns:
             if self.setup_multicast:
                 _ip("-n", self.name, "link", "set", "lo", "multicast", "on")
                 _ip("-n", self.name, "route", "add", "224.0.0.0/4", "dev", "lo")
-                # IPv6: lo carries no multicast route by default; python-can's default
-                # group (ff15::...) needs one in the local table to be looped back.
-                _ip(
-                    "-n",
-                    self.name,
-                    "-6",
-                    "route",
-                    "add",
-                    "multicast",
-                    "ff00::/8",
-                    "dev",
-                    "lo",
-                    "table",
-                    "local",
-                )
         except BaseException:
             self.delete()
             raise

@@ -46,7 +46,7 @@ class SimResult:
     sampled: int  # sampling instants offered to the trigger
     release_seq: np.ndarray  # sample index i of each released packet
     release_time: np.ndarray  # s, i h
-    arrival_time: np.ndarray  # s, t_k
+    arrival_time: np.ndarray  # s, t_k (may lie past the end of the run)
     requested_delay: np.ndarray  # s, drawn delay before grid rounding / ordering
     missing_history: int = 0
 
@@ -135,11 +135,11 @@ def simulate(sc: Scenario, ctrl: Controller | None, dt: float | None = None) -> 
                         if trig.check(y):
                             arr, tau = delay.schedule_steps(k, dt)
                             pending.append((arr, i, y, tau))
+                            log.append((i, i * h, arr * dt, tau))
                 while pending and pending[0][0] <= k:
-                    _, i_k, y, tau = pending.popleft()
+                    _, i_k, y, _ = pending.popleft()
                     k_arr = k
                     z[iyt:ione] = y
-                    log.append((i_k, i_k * h, k * dt, tau))
                 if i_k is not None and (k - k_arr) % sps == 0:
                     d = delayed_sample_index(i_k, k_arr, k, sps)
                     slot = d % HISTORY

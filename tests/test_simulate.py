@@ -1,0 +1,95 @@
+"""The offline closed loop: accuracy, network behaviour and physics."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from can_hil import controller as ctl
+from can_hil.metrics import rms
+from can_hil.scenario import load
+from can_hil.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return ctl.load("paper")
+
+
+@pytest.fixture(scope="module")
+def bump_runs(paper):
+    sc = load("bump")
+    return sc, simulate(sc, paper), simulate(sc, None)
+
+
+def test_step_convergence(paper):
+    sc = load("bump")
+    r1 = rms(simulate(sc, paper, dt=0.001).accel)
+    r2 = rms(simulate(sc, paper, dt=0.0005).accel)
+    assert abs(r2 - r1) / r1 < 1e-3
+
+
+def test_paper_controller_beats_passive_and_settles(bump_runs):
+    sc, act, pas = bump_runs
+    assert rms(act.accel) < rms(pas.accel)
+    assert np.max(np.abs(act.accel)) < np.max(np.abs(pas.accel))
+    # closed loop stable: the response has died down by the end of the run
+    assert np.max(np.abs(act.accel[-500:])) < 0.01 * np.max(np.abs(act.accel))
+    assert np.max(np.abs(act.x[-500:, 0])) < 0.1 * np.max(np.abs(act.x[:, 0]))
+    # the published controller has a slow mode (eig ~ -0.17 +- 0.16j rad/s): u decays slowly
+    assert np.max(np.abs(act.u[-500:])) < 0.5 * np.max(np.abs(act.u))
+    assert np.max(np.abs(act.u[-500:])) < np.max(np.abs(act.u[-3000:-2500]))
+
+
+def test_delays_bounded_in_order_and_few_packets(bump_runs):
+    sc, act, _ = bump_runs
+    d = act.delay
+    assert d.min() >= 0.010 - 1e-9 and d.max() <= 0.050 + 1e-9
+    assert np.all(np.diff(act.arrival_time) >= 0)
+    assert np.all(np.diff(act.release_seq) > 0)
+    assert act.sampled == 500
+    assert 10 < act.transmitted < 250
+    assert act.missing_history == 0
+
+
+def test_eps_zero_transmits_every_sample(paper):
+    tt = replace(paper, trigger=replace(paper.trigger, eps=0.0))
+    r = simulate(load("bump"), tt)
+    assert r.transmitted == r.sampled == 500
+
+
+def test_dead_actuator_is_passive(paper):
+    sc = replace(load("bump"), fault_spec="0")
+    act, pas = simulate(sc, paper), simulate(sc, None)
+    assert np.max(np.abs(act.uf)) == 0.0
+    assert np.allclose(act.accel, pas.accel, atol=1e-12)
+    assert np.max(np.abs(act.u)) > 10.0  # the controller still commanded force
+
+
+def test_runtime_matches_simulator(paper, bump_runs):
+    """The actuator ECU's DofcRuntime, fed the simulator's packets, commands the same force."""
+    sc, act, _ = bump_runs
+    dd = ctl.discretize(paper, sc.step_s)
+    rt = ctl.DofcRuntime(dd)
+    arrival_step = np.rint(act.arrival_time / sc.step_s).astype(int)
+    seq_at = {int(a): i for a, i in zip(arrival_step, act.release_seq, strict=True)}
+    # y of each released packet, recomputed from the simulated state at its sampling instant
+    y = {}
+    for i in act.release_seq:
+        k = int(i) * dd.steps_per_sample
+        y[int(i)] = np.array([act.accel[k], act.deflection[k]])
+    u = np.empty(act.u.size)
+    for k in range(act.u.size):
+        if k in seq_at:
+            rt.on_sample(seq_at[k], y[seq_at[k]])
+        u[k] = rt.step(act.rho[k])
+    assert np.allclose(u, act.u, rtol=1e-9, atol=1e-9)
+    assert rt.missing_history == 0
+
+
+def test_random_road_runs_and_is_reproducible(paper):
+    sc = replace(load("random"), duration_s=5.0)
+    a, b = simulate(sc, paper), simulate(sc, paper)
+    assert np.array_equal(a.accel, b.accel) and a.transmitted == b.transmitted
+    c = simulate(replace(sc, seed=5, road=replace(sc.road, seed=5)), paper)
+    assert not np.allclose(a.accel, c.accel)
