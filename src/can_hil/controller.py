@@ -324,6 +324,19 @@ class DofcRuntime:
         self.hist[:] = 0.0
         self.hist_seq[:] = -1
         self.missing_history = 0
+        self.safe = False
+
+    def enter_safe(self) -> None:
+        """Safe state: command zero force (a passive suspension) until exit_safe()."""
+        self.safe = True
+
+    def exit_safe(self) -> None:
+        """Leave the safe state with a fresh controller: zero state, empty history and ZOH.
+
+        The clock k keeps running, so sequence numbers keep mapping to steps."""
+        k = self.k
+        self.reset()
+        self.k = k
 
     def on_sample(self, seq: int, y: np.ndarray) -> None:
         """Deliver packet (seq, y(seq h)) at the current step (the ZOH releases it at once)."""
@@ -348,6 +361,9 @@ class DofcRuntime:
             slot = i % len(self.hist_seq)
             self.hist[slot] = self.xt
             self.hist_seq[slot] = i
+        if self.safe:
+            self.k += 1
+            return 0.0
         K, Df = self.dd.blend(rho)
         u = float(Df @ self.xt)
         self.xt = K @ np.concatenate([self.xt, self._delayed(), self.yt])
