@@ -325,6 +325,7 @@ class DofcRuntime:
         self.hist_seq[:] = -1
         self.missing_history = 0
         self.safe = False
+        self.start_sample = 0
 
     def enter_safe(self) -> None:
         """Safe state: command zero force (a passive suspension) until exit_safe()."""
@@ -337,6 +338,7 @@ class DofcRuntime:
         k = self.k
         self.reset()
         self.k = k
+        self.start_sample = -(-k // self.sps)  # xt was zero before the restart
 
     def on_sample(self, seq: int, y: np.ndarray) -> None:
         """Deliver packet (seq, y(seq h)) at the current step (the ZOH releases it at once)."""
@@ -348,6 +350,8 @@ class DofcRuntime:
         if self.i_k is None:
             return np.zeros(self.nc)
         d = delayed_sample_index(self.i_k, self.k_arr, self.k, self.sps)
+        if d < self.start_sample:
+            return np.zeros(self.nc)
         slot = d % len(self.hist_seq)
         if self.hist_seq[slot] != d:
             self.missing_history += 1
