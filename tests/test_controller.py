@@ -74,9 +74,14 @@ def test_discretization_exact_for_held_input():
     # integrate the continuous DOFC with held inputs finely and compare one step
     from scipy.integrate import solve_ivp
 
-    x0, xd, yt = np.array([1e-3, -2e-3, 5e-4, 1e-4]), np.array([1e-3, 0, 0, 2e-3]), np.array([0.3, 0.01])
-    sol = solve_ivp(lambda t, x: v.Af @ x + v.Bf @ xd + v.Cf @ yt, (0, 0.001), x0,
-                    rtol=1e-12, atol=1e-15)
+    x0, xd, yt = (
+        np.array([1e-3, -2e-3, 5e-4, 1e-4]),
+        np.array([1e-3, 0, 0, 2e-3]),
+        np.array([0.3, 0.01]),
+    )
+    sol = solve_ivp(
+        lambda t, x: v.Af @ x + v.Bf @ xd + v.Cf @ yt, (0, 0.001), x0, rtol=1e-12, atol=1e-15
+    )
     got = dd.K[0] @ np.concatenate([x0, xd, yt])
     assert np.allclose(got, sol.y[:, -1], rtol=1e-8, atol=1e-14)
     with pytest.raises(InputError, match="does not divide"):

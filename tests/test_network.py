@@ -41,8 +41,9 @@ def test_eps_zero_is_time_triggered():
     assert all(tr.check(np.array([1.0, 2.0])) for _ in range(50))
 
 
-@pytest.mark.parametrize("eps,Omega", [(-0.1, np.eye(2)), (0.5, -np.eye(2)),
-                                       (0.5, np.array([[1, 2], [0, 1]]))])
+@pytest.mark.parametrize(
+    "eps,Omega", [(-0.1, np.eye(2)), (0.5, -np.eye(2)), (0.5, np.array([[1, 2], [0, 1]]))]
+)
 def test_trigger_bad_parameters(eps, Omega):
     with pytest.raises(InputError):
         EventTrigger(eps, Omega)

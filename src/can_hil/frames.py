@@ -539,7 +539,9 @@ def decode(msg: can.Message, *, check_e2e: bool = True) -> Decoded:
     ts = float(msg.timestamp or 0.0)
     if msg.is_error_frame or msg.is_remote_frame or msg.is_fd:
         kind = "error" if msg.is_error_frame else "remote" if msg.is_remote_frame else "FD"
-        return Decoded(None, fid, error=ErrorKind.INVALID_FRAME, detail=f"{kind} frame", timestamp=ts)
+        return Decoded(
+            None, fid, error=ErrorKind.INVALID_FRAME, detail=f"{kind} frame", timestamp=ts
+        )
     spec = _specs(_default_path_str()).get(fid)
     if spec is None or spec.extended != bool(msg.is_extended_id):
         fmt = "extended" if msg.is_extended_id else "standard"

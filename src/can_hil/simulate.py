@@ -148,7 +148,7 @@ def simulate(sc: Scenario, ctrl: Controller | None, dt: float | None = None) -> 
                     else:
                         missing += 1
                         z[ixd:iyt] = 0.0
-            np.matmul(MN[k - b0], z, out=Z[k + 1])
+            np.dot(MN[k - b0], z, out=Z[k + 1])
 
     S = Z[:, :ixd]
     x = S[:, :4]
