@@ -1,0 +1,198 @@
+"""Actuator ECU: event-driven ZOH + fixed-step retarded DOFC, collocated with the actuator.
+
+Each step (1 kHz by default) it drains the bus, validates every frame
+(DBC layout, DLC, E2E CRC and alive counter, sequence number, value range),
+hands valid delivered samples to the controller runtime (numpy DofcRuntime
+or the generated C step), measures rho = measured force / applied force
+(held while |force| < RHO_MIN_FORCE_N), steps the controller and writes the
+force command to the rig.
+
+Supervision: the sensor's SensorAlive heartbeat (100 ms) proves it is alive
+even while the trigger is quiet.  No valid heartbeat or sample for SILENCE_S
+-> safe state (zero force, a passive suspension); RECOVER_ALIVES valid
+heartbeats in a row -> back to control with a fresh controller state.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from . import frames as fr
+from .bus import open_bus
+from .controller import Controller, DofcRuntime, discretize
+from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
+from .realtime import StepClock, now, try_realtime
+from .rigio import RigIO
+from .scenario import Scenario
+
+SILENCE_S = 0.25
+RECOVER_ALIVES = 2
+RHO_MIN_FORCE_N = 20.0
+STATUS_PERIOD_S = 0.02
+
+
+def make_runtime(ctrl: Controller, dt: float, law: str):
+    dd = discretize(ctrl, dt)
+    if law == "numpy":
+        return DofcRuntime(dd)
+    if law == "c":
+        from .firmware import CDofcRuntime
+
+        return CDofcRuntime(ctrl, dt)
+    raise ValueError(f"unknown control law implementation {law!r}")
+
+
+class SampleGate:
+    """Every check a delivered frame must pass before it may reach the controller."""
+
+    def __init__(self, sps: int) -> None:
+        self.sps = sps
+        self.e2e = fr.E2EReceiver(fr.SENSOR_SAMPLE)
+        self.last_seq: int | None = None
+        self.rejects: Counter[str] = Counter()
+        self.accepted = 0
+
+    def check(self, d: fr.Decoded, k: int) -> tuple[int, np.ndarray] | str:
+        """(seq, y) for a valid delivered sample at step k, else the reject reason."""
+        if not d.ok:
+            return d.error.value if d.error else "invalid"
+        cc = self.e2e.check_decoded(d)
+        if not cc.accept:
+            return f"e2e_counter_{cc.status.value}"
+        seq = fr.unwrap_seq(int(d["Seq"]), k // self.sps)
+        if self.last_seq is not None and seq <= self.last_seq:
+            return "seq_repeated"
+        if seq * self.sps > k:
+            return "seq_from_future"
+        self.last_seq = seq
+        self.accepted += 1
+        return seq, np.array([float(d["BodyAccel"]), float(d["SuspDefl"])])
+
+
+def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str = "numpy") -> int:
+    dt = sc.step_s
+    n = round(sc.duration_s / dt)
+    rt = make_runtime(ctrl, dt, law)
+    sps = round(ctrl.network.h / dt)
+    gate = SampleGate(sps)
+    alive = fr.E2EReceiver(fr.SENSOR_ALIVE)
+    io = RigIO(shm)
+    U = np.zeros(n)
+    RHO = np.zeros(n)
+    MODE = np.zeros(n, dtype=np.int8)
+    accepted: list[tuple[int, int, float]] = []
+    rejects_log: list[tuple[float, str, str, str]] = []
+    events: list[tuple[float, str]] = []
+    status_every = max(1, round(STATUS_PERIOD_S / dt))
+    counter = fr.AliveCounter()
+    rho_meas = ctrl.rho_bounds[1]
+    with open_bus() as bus:
+        ready("actuator")
+        t0, run_id = wait_for_start(bus)
+        clock = StepClock(t0, dt)
+        rt_sched = try_realtime()
+        last_life = t0  # grace period: the sensor starts with the run
+        good_alives = 0
+        safe = False
+        stopped = False
+        for k in range(n):
+            clock.wait()
+            sample = None
+            while (msg := bus.recv(timeout=0)) is not None:
+                d = fr.decode(msg)
+                if d.name == fr.SENSOR_SAMPLE_DELIVERED or (
+                    d.error is not None and msg.arbitration_id not in (fr.ID_SENSOR_SAMPLE,)
+                ):
+                    r = gate.check(d, k)
+                    if isinstance(r, str):
+                        gate.rejects[r] += 1
+                        rejects_log.append((now() - t0, f"0x{msg.arbitration_id:X}", r, d.detail))
+                        continue
+                    sample = r  # the newest valid sample wins (all are in order)
+                    last_life = now()
+                elif d.name == fr.SENSOR_ALIVE:
+                    cc = alive.check_decoded(d)
+                    running = int(d["SensorState"]) == int(fr.SensorState.RUNNING)
+                    if cc.accept and running:
+                        last_life = now()
+                        good_alives += 1
+                    else:
+                        good_alives = 0
+                elif run_control(d) in (fr.RunState.STOP, fr.RunState.ABORT):
+                    stopped = True
+            t = now()
+            if not safe and t - last_life > SILENCE_S:
+                safe = True
+                good_alives = 0
+                rt.enter_safe()
+                events.append((t - t0, "enter_safe"))
+                log("actuator", f"sensor silent for {SILENCE_S * 1e3:.0f} ms: safe state")
+            elif safe and good_alives >= RECOVER_ALIVES and t - last_life <= SILENCE_S:
+                safe = False
+                rt.exit_safe()
+                events.append((t - t0, "exit_safe"))
+                log("actuator", "sensor alive again: control resumed")
+            if sample is not None and not safe:
+                rt.on_sample(*sample)
+                accepted.append((sample[0], k, t - t0))
+            p = io.read_plant()
+            if abs(p.u_applied) > RHO_MIN_FORCE_N:
+                rho_meas = min(max(p.uf_meas / p.u_applied, 0.0), 1.5)
+            u = rt.step(rho_meas)
+            io.write_command(k, u, int(safe))
+            U[k], RHO[k], MODE[k] = u, rho_meas, int(safe)
+            if k % status_every == 0:
+                mode = fr.ActuatorMode.SAFE if safe else fr.ActuatorMode.NORMAL
+                bus.send(
+                    fr.encode_actuator_status(
+                        counter.next(), u, p.uf_meas, rho_meas, mode, clip=True
+                    )
+                )
+            if stopped:
+                n = k + 1
+                break
+    io.close()
+    np.savez_compressed(
+        out / "actuator.npz",
+        u=U[:n],
+        rho_meas=RHO[:n],
+        mode=MODE[:n],
+        accepted=np.array(accepted, dtype=float).reshape(-1, 3),
+    )
+    with open(out / "actuator_rejects.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["scene_time_s", "id", "reason", "detail"])
+        w.writerows(rejects_log)
+    write_json(
+        out / "actuator.json",
+        {
+            "run_id": run_id,
+            "law": law,
+            "steps": n,
+            "accepted_samples": gate.accepted,
+            "rejected": dict(gate.rejects),
+            "alive_counter": {
+                "ok": alive.n_ok,
+                "repeated": alive.n_repeated,
+                "wrong_sequence": alive.n_wrong_sequence,
+            },
+            "events": events,
+            "missing_history": int(rt.missing_history),
+            "timing": clock.stats(),
+            "sched_fifo": rt_sched,
+            "stopped_early": stopped,
+        },
+    )
+    log("actuator", f"done: {gate.accepted} samples used, rejected {dict(gate.rejects)}")
+    return 0
+
+
+def main_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str) -> int:
+    try:
+        return run_actuator(sc, ctrl, shm, out, law)
+    except RunStopped:
+        return 0

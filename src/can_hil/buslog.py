@@ -1,0 +1,105 @@
+"""Reading a candump log through the DBC: what crossed the bus, and when.
+
+A log is what `candump -L` writes (python-can's CanutilsLogWriter writes the
+same).  Scene time 0 is LEAD_S after the RunControl START frame in the log.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+import numpy as np
+
+from . import frames as fr
+from .node import LEAD_S
+
+# bits of a classic CAN data frame with an 11-bit ID and 8 data bytes, before stuffing
+BITS_PER_FRAME = 111
+
+
+@dataclass
+class BusLog:
+    frames: list[tuple[float, can.Message, fr.Decoded]]
+    t0: float | None  # log timestamp of scene time 0
+    released: list[tuple[float, int]] = field(default_factory=list)  # (ts, seq) on 0x080
+    delivered: list[tuple[float, int]] = field(default_factory=list)  # (ts, seq) on 0x081
+    errors: Counter = field(default_factory=Counter)
+
+    def counts(self) -> Counter:
+        return Counter(d.name or f"0x{m.arbitration_id:X}" for _, m, d in self.frames)
+
+
+def read(path: str | Path) -> BusLog:
+    frames = []
+    t0 = None
+    log = BusLog([], None)
+    last_rel: int | None = None
+    last_del: int | None = None
+    with can.CanutilsLogReader(str(path)) as rd:
+        for m in rd:
+            d = fr.decode(m)
+            frames.append((m.timestamp, m, d))
+            if not d.ok:
+                log.errors[d.error.value if d.error else "?"] += 1
+                continue
+            if d.name == fr.RUN_CONTROL and int(d["RunState"]) == fr.RunState.START and t0 is None:
+                t0 = m.timestamp + LEAD_S
+            elif d.name == fr.SENSOR_SAMPLE:
+                last_rel = fr.unwrap_seq(int(d["Seq"]), last_rel)
+                log.released.append((m.timestamp, last_rel))
+            elif d.name == fr.SENSOR_SAMPLE_DELIVERED:
+                last_del = fr.unwrap_seq(int(d["Seq"]), last_del)
+                log.delivered.append((m.timestamp, last_del))
+    log.frames, log.t0 = frames, t0
+    return log
+
+
+def delivery_check(log: BusLog, h: float, tau_m: float, tau_M: float) -> dict:
+    """Lost / duplicated / reordered deliveries and delays (s) against [tau_m, tau_M]."""
+    rel = [s for _, s in log.released]
+    dl = [s for _, s in log.delivered]
+    out: dict = {
+        "released_frames": len(rel),
+        "delivered_frames": len(dl),
+        "lost": len(set(rel) - set(dl)),
+        "duplicated": len(dl) - len(set(dl)),
+        "in_order": all(b > a for a, b in zip(dl, dl[1:], strict=False)),
+        "same_sequence": rel == dl,
+    }
+    if log.t0 is not None and dl:
+        ts = np.array([t for t, _ in log.delivered])
+        seq = np.array(dl)
+        delay = ts - (log.t0 + seq * h)
+        out.update(
+            {
+                "delay_min_s": float(delay.min()),
+                "delay_max_s": float(delay.max()),
+                "delay_median_s": float(np.median(delay)),
+                "delays_out_of_bounds": int(np.sum((delay < tau_m) | (delay > tau_M))),
+                "tau_m_s": tau_m,
+                "tau_M_s": tau_M,
+            }
+        )
+    return out
+
+
+def busload(log: BusLog, bitrate: float = 500_000.0) -> dict:
+    """Frames per second by message and the bus load they make at `bitrate` (bit/s)."""
+    if len(log.frames) < 2:
+        return {"frames": len(log.frames)}
+    span = log.frames[-1][0] - log.frames[0][0]
+    per = log.counts()
+    return {
+        "frames": len(log.frames),
+        "span_s": span,
+        "frames_per_s": {k: v / span for k, v in sorted(per.items())},
+        "bus_load_percent": {
+            k: 100 * v * BITS_PER_FRAME / span / bitrate for k, v in sorted(per.items())
+        },
+        "total_bus_load_percent": 100 * len(log.frames) * BITS_PER_FRAME / span / bitrate,
+        "bitrate_bit_s": bitrate,
+        "bits_per_frame": BITS_PER_FRAME,
+    }

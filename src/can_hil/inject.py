@@ -1,0 +1,83 @@
+"""Fault injector: a bus node that sends malformed and out-of-sequence frames.
+
+At scene time `at` it takes the last genuine SensorSampleDelivered frame it
+saw and sends, 30 ms apart: an unknown ID, a wrong DLC, a corrupted payload
+(E2E CRC fails), a frame whose value is out of the DBC range (valid CRC),
+the genuine frame again (repeated E2E counter), and a frame whose E2E
+counter jumps ahead (frames lost).  None of them may reach the controller.
+Values are built through cantools and the E2E library like every frame.
+(A non-finite value cannot be carried: every signal is an integer on the bus.)
+"""
+
+from __future__ import annotations
+
+import time
+
+import can
+from e2e import p02
+
+from . import frames as fr
+from .bus import open_bus
+from .node import log, ready, wait_for_start
+from .realtime import sleep_until
+
+KINDS = (
+    "unknown_id",
+    "wrong_dlc",
+    "e2e_crc",
+    "out_of_range",
+    "e2e_counter_repeated",
+    "e2e_counter_wrong_sequence",
+)
+
+
+def _protected(signals: dict, counter: int) -> bytes:
+    spec = fr._spec(fr.SENSOR_SAMPLE_DELIVERED)
+    data = bytearray(
+        spec.message.encode({**signals, "Crc": 0, "Counter": counter}, strict=False, scaling=True)
+    )
+    p02.e2e_p02_protect(data, spec.data_id_list, length=len(data), increment_counter=False)
+    return bytes(data)
+
+
+def bad_frames(genuine: can.Message) -> list[tuple[str, can.Message]]:
+    d = fr.decode(genuine)
+    sig = dict(d.signals)
+    c = int(sig["Counter"])
+    data = bytes(genuine.data)
+    fid = fr.ID_SENSOR_SAMPLE_DELIVERED
+    corrupt = bytearray(data)
+    corrupt[3] ^= 0x10
+
+    def m(i: int, payload: bytes) -> can.Message:
+        return can.Message(arbitration_id=i, data=payload, is_extended_id=False)
+
+    return [
+        ("unknown_id", m(0x7E0, data)),
+        ("wrong_dlc", m(fid, data[:5])),
+        ("e2e_crc", m(fid, bytes(corrupt))),
+        ("out_of_range", m(fid, _protected({**sig, "BodyAccel": 52.0}, (c + 1) % 16))),
+        ("e2e_counter_repeated", m(fid, data)),
+        ("e2e_counter_wrong_sequence", m(fid, _protected(sig, (c + 5) % 16))),
+    ]
+
+
+def run_inject(at: float) -> int:
+    with open_bus() as bus:
+        ready("inject")
+        t0, _ = wait_for_start(bus)
+        last = None
+        while time.monotonic() < t0 + at or last is None:
+            msg = bus.recv(timeout=0.05)
+            if msg is not None and msg.arbitration_id == fr.ID_SENSOR_SAMPLE_DELIVERED:
+                if fr.decode(msg).ok:
+                    last = msg
+            if time.monotonic() > t0 + at + 10:
+                log("inject", "no genuine delivered frame seen: nothing to corrupt")
+                return 1
+        t = time.monotonic()
+        for i, (kind, frame) in enumerate(bad_frames(last)):
+            sleep_until(t + 0.03 * i)
+            bus.send(frame)
+            log("inject", f"sent {kind} at scene {time.monotonic() - t0:.3f} s")
+    return 0

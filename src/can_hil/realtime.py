@@ -1,0 +1,87 @@
+"""Fixed-step real-time scheduling on CLOCK_MONOTONIC, with its own timing statistics.
+
+All processes of a run share CLOCK_MONOTONIC (one machine), so the run's
+time base is a single number t0: step k of period dt is due at t0 + k dt.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+RT_PRIORITY = 50
+
+
+def try_realtime(priority: int = RT_PRIORITY) -> bool:
+    """SCHED_FIFO for this process when permitted (root) and not disabled by CAN_HIL_RT=0.
+
+    The fixed-step loops sleep between steps, so they cannot starve the machine."""
+    if os.environ.get("CAN_HIL_RT", "1") == "0":
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return True
+    except (PermissionError, OSError, AttributeError):
+        return False
+
+
+now = time.monotonic
+
+
+def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
+    """Sleep until `deadline` (monotonic s); spin the last `spin_s` for precision."""
+    while True:
+        left = deadline - now()
+        if left <= 0:
+            return
+        if left > spin_s:
+            time.sleep(left - spin_s)
+
+
+class StepClock:
+    """Step k is due at t0 + k dt.  wait() returns the step to run now.
+
+    A late process runs every step it missed, in order (the plant and the
+    controller keep their exact step time); each step's lateness is logged.
+    """
+
+    def __init__(self, t0: float, dt: float, max_log: int = 2_000_000) -> None:
+        self.t0, self.dt = t0, dt
+        self.k = 0
+        self.late = np.zeros(min(max_log, 1 << 16))
+        self.n = 0
+        self.max_log = max_log
+
+    def due(self, k: int) -> float:
+        return self.t0 + k * self.dt
+
+    def wait(self) -> int:
+        """Block until step self.k is due; record its lateness (s); return k and advance."""
+        d = self.due(self.k)
+        sleep_until(d)
+        late = now() - d
+        if self.n >= self.late.size and self.late.size < self.max_log:
+            self.late = np.resize(self.late, min(self.late.size * 2, self.max_log))
+        if self.n < self.late.size:
+            self.late[self.n] = late
+            self.n += 1
+        k = self.k
+        self.k += 1
+        return k
+
+    def stats(self, deadline_s: float | None = None) -> dict[str, float | int]:
+        """Lateness of step starts (ms) and deadline misses (late by more than one step)."""
+        lat = self.late[: self.n]
+        lim = self.dt if deadline_s is None else deadline_s
+        if lat.size == 0:
+            return {"steps": 0}
+        return {
+            "steps": int(lat.size),
+            "jitter_median_ms": float(np.median(lat) * 1e3),
+            "jitter_p99_ms": float(np.percentile(lat, 99) * 1e3),
+            "jitter_max_ms": float(lat.max() * 1e3),
+            "deadline_misses": int(np.sum(lat > lim)),
+            "deadline_s": lim,
+        }

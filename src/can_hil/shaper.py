@@ -1,0 +1,159 @@
+"""Bus shaper: a gateway that delivers each released sample after a bounded delay.
+
+Every SensorSample frame is re-emitted as SensorSampleDelivered (data bytes
+verbatim: E2E stays end to end) at sample instant + tau, tau drawn by the
+same BoundedDelay the offline simulator uses, in order.  The sample instant
+is t0 + seq h on the run's time base (default), or the frame's reception
+time (`time_base="rx"`, for saturation benchmarks without a run).  tau is
+drawn from [tau_m + guard, tau_M - guard]: the guard absorbs this process's
+wake-up jitter and the bus latency so the delivered delay stays in bounds.
+Every frame's requested and actual delay is logged.
+"""
+
+from __future__ import annotations
+
+import csv
+from collections import deque
+from pathlib import Path
+
+import can
+
+from . import frames as fr
+from .bus import open_bus
+from .delay import BoundedDelay
+from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
+from .realtime import now, sleep_until, try_realtime
+
+GUARD_S = 0.001
+
+
+class Shaper:
+    """The shaping logic, independent of processes and buses (testable on its own)."""
+
+    def __init__(
+        self,
+        h: float,
+        tau_m: float,
+        tau_M: float,
+        seed: int,
+        t0: float,
+        time_base: str = "seq",
+        guard: float = GUARD_S,
+        distribution: str = "uniform",
+    ):
+        g = min(guard, (tau_M - tau_m) / 4)
+        self.delay = BoundedDelay(tau_m + g, tau_M - g, seed=seed, distribution=distribution)
+        self.h, self.t0, self.time_base = h, t0, time_base
+        self.tau_m, self.tau_M = tau_m, tau_M
+        self.queue: deque[tuple[float, can.Message, int, float, float]] = deque()
+        self.last_seq: int | None = None
+        self.log: list[tuple[int, float, float, float, float]] = []
+        self.dropped: dict[str, int] = {}
+        self.late_on_arrival = 0
+
+    def offer(self, msg: can.Message, rx: float) -> None:
+        """A frame seen on the bus at time rx (monotonic s)."""
+        if msg.arbitration_id != fr.ID_SENSOR_SAMPLE:
+            return
+        d = fr.decode(msg, check_e2e=False)  # the actuator checks E2E, end to end
+        if d.error is not None and d.error != fr.ErrorKind.E2E_CRC:
+            self.dropped[d.error.value] = self.dropped.get(d.error.value, 0) + 1
+            return
+        seq = fr.unwrap_seq(int(d["Seq"]), self.last_seq)
+        self.last_seq = seq
+        sent = self.t0 + seq * self.h if self.time_base == "seq" else rx
+        due, tau = self.delay.schedule(sent)
+        if due < rx:
+            self.late_on_arrival += 1
+            due = rx
+        self.queue.append((due, fr.as_delivered(msg), seq, sent, tau))
+
+    def next_due(self) -> float | None:
+        return self.queue[0][0] if self.queue else None
+
+    def pop_due(self, t: float) -> list[tuple[can.Message, int, float, float, float]]:
+        out = []
+        while self.queue and self.queue[0][0] <= t:
+            due, m, seq, sent, tau = self.queue.popleft()
+            out.append((m, seq, sent, tau, due))
+        return out
+
+
+def run_shaper(
+    h: float,
+    tau_m: float,
+    tau_M: float,
+    seed: int,
+    out: Path | None,
+    duration: float | None = None,
+    time_base: str = "seq",
+    distribution: str = "uniform",
+) -> int:
+    with open_bus() as bus:
+        ready("shaper")
+        if time_base == "seq":
+            t0, run_id = wait_for_start(bus)
+        else:
+            t0, run_id = now(), 0
+        rt_sched = try_realtime()
+        sh = Shaper(h, tau_m, tau_M, seed, t0, time_base, distribution=distribution)
+        rows: list[tuple[int, float, float, float, float]] = []
+        end = None if duration is None else t0 + duration + tau_M + 0.5
+        stopping = False
+        while True:
+            t = now()
+            if end is not None and t > end and not sh.queue:
+                break
+            due = sh.next_due()
+            if due is not None and due - t < 0.0003:
+                sleep_until(due, spin_s=0.0003)
+                for m, seq, sent, tau, d_ in sh.pop_due(now()):
+                    bus.send(m)
+                    rows.append((seq, sent - t0, tau, now() - sent, d_ - sent))
+                continue
+            timeout = 0.05 if due is None else max(0.0, due - t - 0.0003)
+            msg = bus.recv(timeout=timeout)
+            if msg is None:
+                if stopping and not sh.queue:
+                    break
+                continue
+            rx = now()
+            st = run_control(fr.decode(msg)) if msg.arbitration_id == fr.ID_RUN_CONTROL else None
+            if st in (fr.RunState.STOP, fr.RunState.ABORT):
+                stopping = True
+                end = rx
+                continue
+            sh.offer(msg, rx)
+    if out is not None:
+        with open(out / "shaper_delays.csv", "w", newline="") as f:
+            wr = csv.writer(f)
+            wr.writerow(
+                ["seq", "sample_time_s", "requested_delay_s", "actual_delay_s", "scheduled_delay_s"]
+            )
+            wr.writerows(rows)
+        act = [r[3] for r in rows]
+        write_json(
+            out / "shaper.json",
+            {
+                "run_id": run_id,
+                "forwarded": len(rows),
+                "dropped": sh.dropped,
+                "late_on_arrival": sh.late_on_arrival,
+                "actual_delay_min_s": min(act) if act else None,
+                "actual_delay_max_s": max(act) if act else None,
+                "out_of_bounds": sum(1 for a in act if not tau_m <= a <= tau_M),
+                "tau_m_s": tau_m,
+                "tau_M_s": tau_M,
+                "seed": seed,
+                "sched_fifo": rt_sched,
+            },
+        )
+    log("shaper", f"done: {len(rows)} frames forwarded")
+    return 0
+
+
+def main_shaper(*args, **kw) -> int:
+    try:
+        return run_shaper(*args, **kw)
+    except RunStopped:
+        return 0
