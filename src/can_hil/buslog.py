@@ -24,8 +24,8 @@ BITS_PER_FRAME = 111
 class BusLog:
     frames: list[tuple[float, can.Message, fr.Decoded]]
     t0: float | None  # log timestamp of scene time 0
-    released: list[tuple[float, int]] = field(default_factory=list)  # (ts, seq) on 0x080
-    delivered: list[tuple[float, int]] = field(default_factory=list)  # (ts, seq) on 0x081
+    released: list[tuple[float, int, bytes]] = field(default_factory=list)  # (ts, seq, data)
+    delivered: list[tuple[float, int, bytes]] = field(default_factory=list)  # on 0x081
     errors: Counter = field(default_factory=Counter)
 
     def counts(self) -> Counter:
@@ -49,28 +49,44 @@ def read(path: str | Path) -> BusLog:
                 t0 = m.timestamp + LEAD_S
             elif d.name == fr.SENSOR_SAMPLE:
                 last_rel = fr.unwrap_seq(int(d["Seq"]), last_rel)
-                log.released.append((m.timestamp, last_rel))
+                log.released.append((m.timestamp, last_rel, bytes(m.data)))
             elif d.name == fr.SENSOR_SAMPLE_DELIVERED:
                 last_del = fr.unwrap_seq(int(d["Seq"]), last_del)
-                log.delivered.append((m.timestamp, last_del))
+                log.delivered.append((m.timestamp, last_del, bytes(m.data)))
     log.frames, log.t0 = frames, t0
     return log
 
 
 def delivery_check(log: BusLog, h: float, tau_m: float, tau_M: float) -> dict:
-    """Lost / duplicated / reordered deliveries and delays (s) against [tau_m, tau_M]."""
-    rel = [s for _, s in log.released]
-    dl = [s for _, s in log.delivered]
+    """Lost / duplicated / reordered deliveries and delays (s) against [tau_m, tau_M].
+
+    A delivered frame is genuine when its bytes equal a released frame's (the shaper
+    copies them verbatim); a byte-identical second copy counts as duplicated, and
+    delivered frames matching no released one are counted as foreign (injected)."""
+    rel = [s for _, s, _ in log.released]
+    payloads = {(s, d) for _, s, d in log.released}
+    genuine, seen, dup, foreign = [], set(), 0, 0
+    for t, s, d in log.delivered:
+        if (s, d) not in payloads:
+            foreign += 1
+        elif (s, d) in seen:
+            dup += 1
+        else:
+            seen.add((s, d))
+            genuine.append((t, s))
+    dl = [s for _, s in genuine]
     out: dict = {
         "released_frames": len(rel),
-        "delivered_frames": len(dl),
+        "delivered_frames": len(log.delivered),
+        "genuine_delivered": len(dl),
         "lost": len(set(rel) - set(dl)),
-        "duplicated": len(dl) - len(set(dl)),
+        "duplicated": dup,
+        "foreign": foreign,
         "in_order": all(b > a for a, b in zip(dl, dl[1:], strict=False)),
         "same_sequence": rel == dl,
     }
     if log.t0 is not None and dl:
-        ts = np.array([t for t, _ in log.delivered])
+        ts = np.array([t for t, _ in genuine])
         seq = np.array(dl)
         delay = ts - (log.t0 + seq * h)
         out.update(

@@ -66,18 +66,24 @@ def run_inject(at: float) -> int:
     with open_bus() as bus:
         ready("inject")
         t0, _ = wait_for_start(bus)
-        last = None
-        while time.monotonic() < t0 + at or last is None:
-            msg = bus.recv(timeout=0.05)
-            if msg is not None and msg.arbitration_id == fr.ID_SENSOR_SAMPLE_DELIVERED:
-                if fr.decode(msg).ok:
-                    last = msg
-            if time.monotonic() > t0 + at + 10:
-                log("inject", "no genuine delivered frame seen: nothing to corrupt")
+        sleep_until(t0 + at)
+        while bus.recv(timeout=0) is not None:  # drop the backlog: build on fresh frames only
+            pass
+        sent = 0
+        give_up = time.monotonic() + 10
+        # one bad frame right after each genuine delivered frame, so each is built from
+        # (and, for the repeat, is a copy of) the newest genuine frame
+        while sent < len(KINDS):
+            if time.monotonic() > give_up:
+                log("inject", "no genuine delivered frames to build on: stopped")
                 return 1
-        t = time.monotonic()
-        for i, (kind, frame) in enumerate(bad_frames(last)):
-            sleep_until(t + 0.03 * i)
+            msg = bus.recv(timeout=0.05)
+            if msg is None or msg.arbitration_id != fr.ID_SENSOR_SAMPLE_DELIVERED:
+                continue
+            if not fr.decode(msg).ok:
+                continue
+            kind, frame = bad_frames(msg)[sent]
             bus.send(frame)
+            sent += 1
             log("inject", f"sent {kind} at scene {time.monotonic() - t0:.3f} s")
     return 0

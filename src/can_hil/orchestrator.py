@@ -156,7 +156,7 @@ def run_emulation(
     kill_at, restart_at, bad_at = _parse_inject(inject or [], sc.duration_s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    for stale in ("bus.log", "summary.json", "rig.npz"):
+    for stale in ("bus.log", "summary.json", "rig.npz", "sensor.json", *(p.name for p in out.glob("sensor-*"))):
         (out / stale).unlink(missing_ok=True)
     run_id = secrets.randbelow(65536)
     shm = f"canhil-{os.getpid()}-{secrets.token_hex(3)}"
@@ -395,7 +395,12 @@ def summarize(
     from .simulate import network_bounds, simulate
 
     rig = dict(np.load(out / "rig.npz"))
-    sensor = json.loads((out / "sensor.json").read_text()) if (out / "sensor.json").exists() else {}
+    sensors = [json.loads(p.read_text()) for p in sorted(out.glob("sensor-*.json"))]
+    sensor = {
+        "sampled": sum(s["sampled"] for s in sensors),
+        "released": sum(s["released"] for s in sensors),
+        "instances": len(sensors),
+    }
     log = buslog.read(out / "bus.log")
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     checks = buslog.delivery_check(log, h, tau_m, tau_M)
@@ -426,6 +431,7 @@ def summarize(
             "law": law,
             "bus": bus_desc,
             "sensor_released": sensor.get("released"),
+            "sensor_instances": sensor.get("instances"),
             "bus_checks": checks,
             "bus_load": buslog.busload(log),
             "bus_errors_in_log": dict(log.errors),
@@ -441,7 +447,7 @@ def summarize(
         if p.exists():
             d[role] = json.loads(p.read_text())
     (out / "summary.json").write_text(json.dumps(d, indent=2) + "\n")
-    rel = np.array([t for t, _ in log.released]) - (log.t0 or 0.0)
+    rel = np.array([t for t, _, _ in log.released]) - (log.t0 or 0.0)
     emu = _Run(f"{ctrl.name} (emulated, {law})", rig, rel)
     write_figures([emu, off, pas], out, source=f"{sc.describe()}; run folder {out}")
     return d

@@ -9,6 +9,7 @@ trigger from a dead sensor.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -65,10 +66,26 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
                     stopped = True
             if stopped:
                 break
+            if i % 50 == 0:
+                _report(out, run_id, trig, released, late, stopped)
     io.close()
+    _report(out, run_id, trig, released, late, stopped)
+    log("sensor", f"done: {trig.released} of {trig.sampled} samples released")
+    return 0
+
+
+def _report(
+    out: Path,
+    run_id: int,
+    trig: EventTrigger,
+    released: list[int],
+    late: list[float],
+    stopped: bool,
+) -> None:
+    """sensor-<pid>.json, rewritten every second: a killed ECU leaves its counts behind."""
     lat = np.array(late)
     write_json(
-        out / "sensor.json",
+        out / f"sensor-{os.getpid()}.json",
         {
             "run_id": run_id,
             "sampled": trig.sampled,
@@ -82,8 +99,6 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
             "stopped_early": stopped,
         },
     )
-    log("sensor", f"done: {trig.released} of {trig.sampled} samples released")
-    return 0
 
 
 def main_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:

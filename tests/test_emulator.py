@@ -1,0 +1,197 @@
+"""The emulator end to end: separate processes on udp_multicast in a private namespace.
+
+Each test runs `can-hil run` in real time (10 s of scene time) and checks the
+run from what a user gets: the candump log, the rig's series and the JSON files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from can_hil import buslog
+from can_hil.netns import list_netns
+
+pytestmark = [
+    pytest.mark.netns,
+    pytest.mark.skipif(os.geteuid() != 0, reason="needs root for a private network namespace"),
+]
+
+# force the namespace path even on a host that has vcan0
+ENV = {**os.environ, "CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "239.74.163.2"}
+TAU_M, TAU_M_MAX, H = 0.010, 0.050, 0.020
+
+
+def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "can_hil.cli", *args], env=ENV,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def shm_blocks() -> set[str]:
+    return {p.name for p in Path("/dev/shm").glob("canhil-*")}
+
+
+@pytest.fixture(scope="module")
+def bump_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bump")
+    before_ns, before_shm = set(list_netns()), shm_blocks()
+    p = run_cli("run", "--scenario", "bump", "--controller", "paper", "--out", str(out),
+                "--quiet", "--json")
+    assert p.returncode == 0, p.stderr
+    return out, json.loads(p.stdout), p, before_ns, before_shm
+
+
+def test_bump_bus_log_shows_only_released_samples_delivered_in_bounds(bump_run):
+    out, summary, _, _, _ = bump_run
+    log = buslog.read(out / "bus.log")  # the candump log alone
+    sensor = [json.loads(p.read_text()) for p in out.glob("sensor-*.json")]
+    assert len(sensor) == 1
+    released = [s for _, s, _ in log.released]
+    assert len(released) == sensor[0]["released"] == len(sensor[0]["released_seq"])
+    assert released == sensor[0]["released_seq"]
+    assert 10 < len(released) < 250  # well below the 500 samples of time triggering
+    assert sensor[0]["sampled"] == 500
+    c = buslog.delivery_check(log, H, TAU_M, TAU_M_MAX)
+    assert c["lost"] == 0 and c["duplicated"] == 0 and c["foreign"] == 0
+    assert c["in_order"] and c["same_sequence"]
+    assert c["delays_out_of_bounds"] == 0
+    assert TAU_M <= c["delay_min_s"] and c["delay_max_s"] <= TAU_M_MAX
+    assert log.errors == {}
+    assert summary["bus_checks"] == c
+
+
+def test_bump_rig_matches_offline_and_beats_passive(bump_run):
+    out, s, _, _, _ = bump_run
+    rig = np.load(out / "rig.npz")
+    rms = float(np.sqrt(np.mean(rig["accel"] ** 2)))
+    assert rms == pytest.approx(s["rms_accel_mps2"])
+    assert abs(rms / s["offline_rms_accel_mps2"] - 1) < 0.05
+    assert rms < s["passive_rms_accel_mps2"]
+    assert rig["t"].size == 10_000
+    a = json.loads((out / "actuator.json").read_text())
+    assert a["rejected"] == {} and a["events"] == [] and a["missing_history"] == 0
+    assert a["accepted_samples"] == len(buslog.read(out / "bus.log").released)
+
+
+def test_bump_run_folder_and_cleanup(bump_run):
+    out, s, p, before_ns, before_shm = bump_run
+    for f in ("bus.log", "rig.npz", "shaper_delays.csv", "summary.json", "actuator.json",
+              "fig4_accel.png", "fig9_release_instants.png"):
+        assert (out / f).stat().st_size > 0, f
+    rows = (out / "shaper_delays.csv").read_text().strip().splitlines()
+    assert len(rows) - 1 == s["transmitted"]
+    assert set(list_netns()) == before_ns  # the namespace is gone
+    assert shm_blocks() == before_shm
+    for key in ("controller", "rms_accel_mps2", "peak_accel_mps2", "sampled", "transmitted",
+                "transmission_rate", "max_suspension_deflection_m",
+                "max_normalized_tyre_load", "max_actuator_force_n"):
+        assert key in s
+
+
+def test_dump_and_busload_decode_the_log(bump_run):
+    out, s, _, _, _ = bump_run
+    p = run_cli("dump", str(out / "bus.log"))
+    assert p.returncode == 0
+    delivered = [ln for ln in p.stdout.splitlines() if "SensorSampleDelivered" in ln]
+    assert len(delivered) == s["transmitted"]
+    delays = [float(ln.split("delay ")[1].split(" ms")[0]) for ln in delivered]
+    assert min(delays) >= 10.0 and max(delays) <= 50.0
+    assert "inter-event" in p.stdout and "REJECTED" not in p.stdout
+    p = run_cli("busload", str(out / "bus.log"), "--json")
+    d = json.loads(p.stdout)
+    assert d["released_samples"] == s["transmitted"]
+    assert 0 < d["total_bus_load_percent"] < 10
+    assert d["frames_per_s"]["SensorAlive"] == pytest.approx(10, rel=0.1)
+
+
+def test_bad_frames_and_dead_sensor_never_reach_the_controller(tmp_path):
+    p = run_cli("run", "--out", str(tmp_path), "--quiet", "--json",
+                "--inject", "bad-frames@2.5", "--inject", "kill-sensor@4:6")
+    assert p.returncode == 0, p.stderr
+    a = json.loads((tmp_path / "actuator.json").read_text())
+    rej = a["rejected"]
+    for kind in ("unknown_id", "wrong_dlc", "e2e_crc", "out_of_range", "e2e_counter_repeated",
+                 "e2e_counter_wrong_sequence"):
+        assert rej.get(kind, 0) >= 1, (kind, rej)
+    # every sample the controller used was released by a sensor ECU, unaltered in range
+    log = buslog.read(tmp_path / "bus.log")
+    released = {s for _, s, _ in log.released}
+    acc = np.load(tmp_path / "actuator.npz")
+    used = acc["accepted"][:, 0].astype(int)
+    assert set(used) <= released and len(used) == len(set(used))
+    # the sensor died at 4 s (its last heartbeat up to 100 ms before): safe state once
+    # 250 ms pass without one, back after the restart at 6 s
+    ev = a["events"]
+    assert [e[1] for e in ev] == ["enter_safe", "exit_safe"]
+    assert 4.1 <= ev[0][0] <= 4.4 and 6.0 < ev[1][0] < 9.0
+    mode, u = acc["mode"], acc["u"]
+    assert np.all(u[mode == 1] == 0.0) and mode.sum() > 1000
+    rig = np.load(tmp_path / "rig.npz")
+    k_safe = int(ev[0][0] * 1000) + 5
+    assert np.all(rig["u"][k_safe : k_safe + 1000] == 0.0)  # a passive suspension meanwhile
+    k_back = int(ev[1][0] * 1000)
+    assert np.any(acc["accepted"][:, 1] > k_back)  # samples reach the controller again
+    assert np.all(mode[k_back + 5 :] == 0) and np.any(u[k_back + 200 :] != 0.0)
+    assert len(list(tmp_path.glob("sensor-*.json"))) == 2
+
+
+def _wait_for(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _role_pids(role: str) -> list[int]:
+    pids = []
+    for p in Path("/proc").iterdir():
+        if p.name.isdigit():
+            try:
+                cmd = (p / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"can_hil.cli" in cmd and b"ecu" in cmd and role.encode() in cmd:
+                pids.append(int(p.name))
+    return pids
+
+
+def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
+    before_ns = set(list_netns())
+    proc = subprocess.Popen([sys.executable, "-m", "can_hil.cli", "run", "--out", str(tmp_path),
+                             "--quiet"], env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert _wait_for(lambda: (tmp_path / "rig.json").exists() or bool(_role_pids("actuator"))
+                     and (tmp_path / "logs" / "bench.log").exists(), 60)
+    time.sleep(3.0)
+    for pid in _role_pids("actuator"):
+        os.kill(pid, signal.SIGKILL)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    assert "actuator ECU" in err and "died" in err and "Traceback" not in err
+    assert _wait_for(lambda: not any(_role_pids(r) for r in ("rig", "sensor", "shaper",
+                                                            "bench")), 10)
+    assert set(list_netns()) == before_ns
+
+
+def test_ctrl_c_stops_everything(tmp_path):
+    before_ns = set(list_netns())
+    proc = subprocess.Popen([sys.executable, "-m", "can_hil.cli", "run", "--out", str(tmp_path)],
+                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert _wait_for(lambda: bool(_role_pids("rig")), 60)
+    time.sleep(4.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert _wait_for(lambda: not any(_role_pids(r) for r in ("rig", "sensor", "shaper",
+                                                            "actuator", "bench")), 10)
+    assert set(list_netns()) == before_ns
