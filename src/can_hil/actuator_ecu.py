@@ -26,7 +26,7 @@ from .bus import open_bus
 from .controller import Controller, DofcRuntime, discretize
 from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
 from .realtime import StepClock, now, try_realtime
-from .rigio import RigIO
+from .rigio import attach_rig
 from .scenario import Scenario
 
 SILENCE_S = 0.25
@@ -80,7 +80,7 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
     sps = round(ctrl.network.h / dt)
     gate = SampleGate(sps)
     alive = fr.E2EReceiver(fr.SENSOR_ALIVE)
-    io = RigIO(shm)
+    io = attach_rig(shm)
     U = np.zeros(n)
     RHO = np.zeros(n)
     MODE = np.zeros(n, dtype=np.int8)

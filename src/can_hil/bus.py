@@ -37,6 +37,7 @@ from typing import Any
 import can
 import can.util
 
+from can_hil.errors import InputError
 from can_hil.netns import NETNS_PREFIX, current_netns, netns_available
 
 __all__ = [
@@ -68,7 +69,7 @@ VCAN_SETUP_HELP = (
 )
 
 
-class BusConfigError(RuntimeError):
+class BusConfigError(InputError):
     """No usable bus could be chosen (message says what to do)."""
 
 

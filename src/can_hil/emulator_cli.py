@@ -79,11 +79,16 @@ def cmd_ecu(a: argparse.Namespace) -> int:
         from .rig import main_rig
         from .rigio import RigIO
 
+        owner = None
         try:
             RigIO(a.shm).close()
         except FileNotFoundError:  # started by hand: the rig owns the I/O block
-            RigIO(a.shm, create=True)
-        return main_rig(sc, a.shm, out)
+            owner = RigIO(a.shm, create=True)
+        try:
+            return main_rig(sc, a.shm, out)
+        finally:
+            if owner is not None:
+                owner.close(unlink=True)
     c = ctl.load(a.controller)
     if a.role == "sensor":
         from .sensor_ecu import main_sensor

@@ -43,8 +43,16 @@ class PlantSample:
 class RigIO:
     """Attach to (or create) the shared block `name`."""
 
-    def __init__(self, name: str, create: bool = False) -> None:
-        self.shm = shared_memory.SharedMemory(name=name, create=create, size=SIZE)
+    def __init__(self, name: str, create: bool = False, wait_s: float = 0.0) -> None:
+        end = time.monotonic() + wait_s
+        while True:
+            try:
+                self.shm = shared_memory.SharedMemory(name=name, create=create, size=SIZE)
+                break
+            except FileNotFoundError:
+                if time.monotonic() >= end:
+                    raise
+                time.sleep(0.1)
         if not create:
             # the creator owns the block; don't let this process's tracker unlink it
             try:
@@ -102,3 +110,16 @@ class RigIO:
     def read_command(self) -> tuple[int, float, int]:
         v = self._read(_CMD, len(CMD_FIELDS) - 1)
         return int(v[0]), float(v[1]), int(v[2])
+
+
+def attach_rig(name: str, wait_s: float = 30.0) -> RigIO:
+    """An ECU's side of the rig I/O; waits for the rig to create it, then says what to do."""
+    from .errors import InputError
+
+    try:
+        return RigIO(name, wait_s=wait_s)
+    except FileNotFoundError:
+        raise InputError(
+            f"rig I/O block {name!r} not found after {wait_s:.0f} s: start "
+            f"`can-hil ecu rig --shm {name}` on this machine first"
+        ) from None

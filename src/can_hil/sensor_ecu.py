@@ -20,7 +20,7 @@ from .bus import open_bus
 from .controller import Controller
 from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
 from .realtime import now, sleep_until, try_realtime
-from .rigio import RigIO
+from .rigio import attach_rig
 from .scenario import Scenario
 from .trigger import EventTrigger
 
@@ -33,7 +33,7 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
     n_samples = int(np.ceil(sc.duration_s / h - 1e-9))
     trig = EventTrigger(ctrl.trigger.eps, ctrl.trigger.Omega)
     e2e_sample, e2e_alive = fr.AliveCounter(), fr.AliveCounter()
-    io = RigIO(shm)
+    io = attach_rig(shm)
     released: list[int] = []
     late = []
     last_seq: int | None = None
