@@ -21,10 +21,11 @@ import can
 from . import frames as fr
 from .bus import open_bus
 from .delay import BoundedDelay
-from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
+from .node import RunStopped, log, ready, run_control, rx_monotonic, wait_for_start, write_json
 from .realtime import now, sleep_until, try_realtime
 
 GUARD_S = 0.001
+SEND_AHEAD_S = 0.0002  # wake this early and spin to the due time
 
 
 class Shaper:
@@ -101,29 +102,33 @@ def run_shaper(
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False
         while True:
+            # 1. take in everything that has arrived (never starve reception under load)
+            while (msg := bus.recv(timeout=0)) is not None:
+                rx = rx_monotonic(msg)
+                if msg.arbitration_id == fr.ID_RUN_CONTROL:
+                    if run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT):
+                        stopping, end = True, now()
+                    continue
+                sh.offer(msg, rx)
+            # 2. deliver what is due
             t = now()
-            if end is not None and t > end and not sh.queue:
+            for m, seq, sent, tau, d_ in sh.pop_due(t + SEND_AHEAD_S):
+                sleep_until(d_)
+                bus.send(m)
+                rows.append((seq, sent - t0, tau, now() - sent, d_ - sent))
+            if (end is not None and now() > end or stopping) and not sh.queue:
                 break
+            # 3. sleep until the next due frame or the next arrival, whichever is first
             due = sh.next_due()
-            if due is not None and due - t < 0.0003:
-                sleep_until(due, spin_s=0.0003)
-                for m, seq, sent, tau, d_ in sh.pop_due(now()):
-                    bus.send(m)
-                    rows.append((seq, sent - t0, tau, now() - sent, d_ - sent))
-                continue
-            timeout = 0.05 if due is None else max(0.0, due - t - 0.0003)
+            timeout = 0.05 if due is None else max(0.0, due - now() - SEND_AHEAD_S)
             msg = bus.recv(timeout=timeout)
-            if msg is None:
-                if stopping and not sh.queue:
-                    break
-                continue
-            rx = now()
-            st = run_control(fr.decode(msg)) if msg.arbitration_id == fr.ID_RUN_CONTROL else None
-            if st in (fr.RunState.STOP, fr.RunState.ABORT):
-                stopping = True
-                end = rx
-                continue
-            sh.offer(msg, rx)
+            if msg is not None:
+                rx = rx_monotonic(msg)
+                if msg.arbitration_id == fr.ID_RUN_CONTROL:
+                    if run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT):
+                        stopping, end = True, now()
+                    continue
+                sh.offer(msg, rx)
     if out is not None:
         with open(out / "shaper_delays.csv", "w", newline="") as f:
             wr = csv.writer(f)
