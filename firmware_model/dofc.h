@@ -22,7 +22,7 @@ extern "C" {
 typedef struct {
     float z[DOFC_NC]; /* controller state in the realization basis, xt = T z */
     float yt[DOFC_NY]; /* ZOH of the last delivered sample y (m/s^2, m) */
-    float hist[DOFC_HISTORY][DOFC_NC]; /* z at sampling instants, slot = sample index % HISTORY */
+    float hist[DOFC_HISTORY][DOFC_NC]; /* z at sampling instants, slot = i % HISTORY */
     uint32_t hist_tag[DOFC_HISTORY]; /* sample index + 1 held by each slot, 0 = empty */
     uint32_t sample; /* k / STEPS_PER_SAMPLE: current sample index */
     uint32_t phase; /* k % STEPS_PER_SAMPLE: 0 at a sampling instant */

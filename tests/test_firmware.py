@@ -20,6 +20,7 @@ inside the bound.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -428,3 +429,79 @@ def test_random_road_short_equivalence_with_other_seed(paper, real, crt):
     u_py = drive(ctl.DofcRuntime(dd), act.u.size, seq_at, y, act.rho)
     u_c = drive(crt, act.u.size, seq_at, y, act.rho)
     assert np.max(np.abs(u_c - u_py)) <= fw.tolerance(real) * np.max(np.abs(u_py))
+
+
+# --- the emulated bump (ECU processes on a CAN bus) with the C step
+
+
+@pytest.mark.netns
+@pytest.mark.slow
+@needs_gcc
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root for a private network namespace")
+def test_emulated_bump_with_c_step_replays_on_python_model(tmp_path, paper, real):
+    """`can-hil run --law c`: the actuator's logged force equals the numpy model fed the same
+    bus frames (decoded by can_hil.frames), rho and safe-state transitions, to tolerance(real);
+    and the C runtime fed the raw frame bytes through the generated cantools code reproduces it.
+    """
+    import can
+
+    from can_hil import buslog, frames
+
+    env = {**os.environ, "CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "239.74.163.2"}
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-m", "can_hil.cli", "run", "--scenario", "bump", "--controller"]
+        + ["paper", "--out", str(out), "--law", "c", "--quiet", "--json"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["actuator"]["law"] == "c" and summary["actuator"]["missing_history"] == 0
+    act = np.load(out / "actuator.npz")
+    u_log, rho, mode = act["u"], act["rho_meas"], act["mode"]
+    at = {int(k): int(s) for s, k, _ in act["accepted"]}
+    data = {seq: d for _, seq, d in buslog.read(out / "bus.log").delivered}
+    assert len(at) > 10 and all(s in data for s in at.values())
+    py = ctl.DofcRuntime(ctl.discretize(paper, DT))
+    crt = fw.CDofcRuntime(paper, DT)
+    u_py, u_c = np.empty(u_log.size), np.empty(u_log.size)
+    for k in range(u_log.size):
+        prev = mode[k - 1] if k else 0
+        for rt in (py, crt):
+            if mode[k] and not prev:
+                rt.enter_safe()
+            if prev and not mode[k]:
+                rt.exit_safe()
+        if k in at:
+            seq = at[k]
+            msg = can.Message(
+                arbitration_id=frames.ID_SENSOR_SAMPLE_DELIVERED,
+                is_extended_id=False,
+                data=data[seq],
+            )
+            m = frames.decode(msg)
+            assert m.ok, m.error
+            py.on_sample(seq, np.array([float(m["BodyAccel"]), float(m["SuspDefl"])]))
+            assert crt.on_delivered_frame(data[seq]) == 0 and crt.i_k == seq
+        u_py[k] = py.step(rho[k])
+        u_c[k] = crt.step(rho[k])
+    tol = fw.tolerance(real) * np.max(np.abs(u_log))
+    assert np.max(np.abs(u_py - u_log)) <= tol
+    assert np.max(np.abs(u_c - u_log)) <= tol
+
+
+def test_name_prefix_renames_files_and_symbols(real):
+    files = fw.render(real, name="susp", frames=False)
+    assert set(files) == {
+        "susp_params.h",
+        "susp.h",
+        "susp.c",
+        "susp_reference.h",
+        "test_main.c",
+        "Makefile",
+    }
+    assert "float susp_step(susp_t *s, float rho_measured);" in files["susp.h"]
+    assert not any("dofc" in t or "DOFC" in t for t in files.values())

@@ -473,18 +473,23 @@ def flops_per_step(real: Realization) -> dict[str, int]:
 # --------------------------------------------------------------------------- C rendering
 
 
-def _u(name: str) -> str:
-    return name.upper()
-
-
-def _struct_fields(real: Realization) -> list[tuple[str, str, tuple[int, ...], str]]:
-    """(C type, field, dims, comment) of dofc_t, in order; shared by C and ctypes."""
-    nc, ny, H = real.nc, real.ny, real.history
+def _struct_fields(real: Realization) -> list[tuple[str, str, tuple[str, ...], str]]:
+    """(C type, field, symbolic dims, comment) of dofc_t, in order; shared by C and ctypes."""
     return [
-        ("float", "z", (nc,), "controller state in the realization basis, xt = T z"),
-        ("float", "yt", (ny,), "ZOH of the last delivered sample y (m/s^2, m)"),
-        ("float", "hist", (H, nc), "z at sampling instants, slot = sample index % HISTORY"),
-        ("uint32_t", "hist_tag", (H,), "sample index + 1 held by each slot, 0 = empty"),
+        ("float", "z", ("DOFC_NC",), "controller state in the realization basis, xt = T z"),
+        ("float", "yt", ("DOFC_NY",), "ZOH of the last delivered sample y (m/s^2, m)"),
+        (
+            "float",
+            "hist",
+            ("DOFC_HISTORY", "DOFC_NC"),
+            "z at sampling instants, slot = i % HISTORY",
+        ),
+        (
+            "uint32_t",
+            "hist_tag",
+            ("DOFC_HISTORY",),
+            "sample index + 1 held by each slot, 0 = empty",
+        ),
         ("uint32_t", "sample", (), "k / STEPS_PER_SAMPLE: current sample index"),
         ("uint32_t", "phase", (), "k % STEPS_PER_SAMPLE: 0 at a sampling instant"),
         ("uint32_t", "i_k", (), "sequence number of the last delivered sample"),
@@ -497,6 +502,11 @@ def _struct_fields(real: Realization) -> list[tuple[str, str, tuple[int, ...], s
     ]
 
 
+def _dims(real: Realization, dims: tuple[str, ...]) -> tuple[int, ...]:
+    size = {"DOFC_NC": real.nc, "DOFC_NY": real.ny, "DOFC_HISTORY": real.history}
+    return tuple(size[d] for d in dims)
+
+
 _CSIZE = {"float": 4, "uint32_t": 4, "uint8_t": 1}
 
 
@@ -505,7 +515,7 @@ def _layout_sizeof(real: Realization) -> int:
     off, align = 0, 1
     for ctype, _, dims, _ in _struct_fields(real):
         s = _CSIZE[ctype]
-        off = -(-off // s) * s + s * int(np.prod(dims, dtype=int))
+        off = -(-off // s) * s + s * int(np.prod(_dims(real, dims), dtype=int))
         align = max(align, s)
     return -(-off // align) * align
 
@@ -605,24 +615,10 @@ static const float dofc_Dz[DOFC_NV][DOFC_NC] = {_table(real.Dz, "")};
 
 
 def _dofc_h(real: Realization) -> str:
-    fields = []
-    for ctype, name, dims, comment in _struct_fields(real):
-        dim = "".join(
-            f"[{d}]"
-            for d in (
-                ["DOFC_NC"]
-                if name == "z"
-                else ["DOFC_NY"]
-                if name == "yt"
-                else ["DOFC_HISTORY", "DOFC_NC"]
-                if name == "hist"
-                else ["DOFC_HISTORY"]
-                if name == "hist_tag"
-                else []
-            )
-        )
-        assert len(dims) == dim.count("[")
-        fields.append(f"    {ctype} {name}{dim}; /* {comment} */")
+    fields = [
+        f"    {ctype} {name}{''.join(f'[{d}]' for d in dims)}; /* {comment} */"
+        for ctype, name, dims, comment in _struct_fields(real)
+    ]
     body = "\n".join(fields)
     s = _header_comment(real, "dofc.h: the actuator ECU's control law (retarded DOFC), C99 API.")
     s += f"""
@@ -1423,7 +1419,7 @@ def _ctypes_struct(real: Realization) -> type[ctypes.Structure]:
     fields = []
     for ctype, name, dims, _ in _struct_fields(real):
         t: Any = _CTYPES[ctype]
-        for d in reversed(dims):
+        for d in reversed(_dims(real, dims)):
             t = t * d
         fields.append((name, t))
     return type("dofc_t", (ctypes.Structure,), {"_fields_": fields})
