@@ -65,6 +65,8 @@ def firmware_report(args: argparse.Namespace) -> dict[str, Any]:
         "float32_rounding_error": real.rounding_error,
         "rounding_errors_by_basis": real.rounding_errors,
         "fastest_mode_dt_eig": real.fastest_mode,
+        "fastest_mode_limit": fw.FASTEST_MODE_LIMIT,
+        "rounding_bound": fw.ROUNDING_BOUND,
         "tolerance_rel_max_u": fw.tolerance(real),
         "footprint": fp,
         "footprint_source": fp_source,
@@ -84,12 +86,13 @@ def format_report(r: dict[str, Any]) -> str:
         ),
         (
             "fastest mode",
-            f"dt * max|eig(Af)| = {r['fastest_mode_dt_eig']:.3g} (limit 0.5)",
+            f"dt * max|eig(Af)| = {r['fastest_mode_dt_eig']:.3g} "
+            f"(limit {r['fastest_mode_limit']:g})",
         ),
         (
             "float32 realization",
             f"{r['basis']} basis, delta form: impulse response changed by "
-            f"{r['float32_rounding_error']:.2e} (bound 1e-4)",
+            f"{r['float32_rounding_error']:.2e} (bound {r['rounding_bound']:.0e})",
         ),
         ("C vs Python tolerance", f"{r['tolerance_rel_max_u']:.2e} x max|u|"),
         (
