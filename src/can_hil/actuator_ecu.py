@@ -25,7 +25,7 @@ from . import frames as fr
 from .bus import open_bus
 from .controller import Controller, DofcRuntime, discretize
 from .node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from .realtime import StepClock, now, try_realtime
+from .realtime import StepClock, try_realtime
 from .rigio import attach_rig
 from .scenario import Scenario
 
@@ -94,13 +94,14 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
         ready("actuator")
         t0, run_id = wait_for_start(bus)
         clock = StepClock(t0, dt)
-        rt_sched = try_realtime()
+        rt_sched = try_realtime("actuator")
         last_life = t0  # grace period: the sensor starts with the run
         good_alives = 0
         safe = False
         stopped = False
         for k in range(n):
             clock.wait()
+            t = clock.woke  # one clock read per step: syscalls are dear in some guests
             sample = None
             while (msg := bus.recv(timeout=0)) is not None:
                 d = fr.decode(msg)
@@ -110,21 +111,20 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
                     r = gate.check(d, k)
                     if isinstance(r, str):
                         gate.rejects[r] += 1
-                        rejects_log.append((now() - t0, f"0x{msg.arbitration_id:X}", r, d.detail))
+                        rejects_log.append((t - t0, f"0x{msg.arbitration_id:X}", r, d.detail))
                         continue
                     sample = r  # the newest valid sample wins (all are in order)
-                    last_life = now()
+                    last_life = t
                 elif d.name == fr.SENSOR_ALIVE:
                     cc = alive.check_decoded(d)
                     running = int(d["SensorState"]) == int(fr.SensorState.RUNNING)
                     if cc.accept and running:
-                        last_life = now()
+                        last_life = t
                         good_alives += 1
                     else:
                         good_alives = 0
                 elif run_control(d) in (fr.RunState.STOP, fr.RunState.ABORT):
                     stopped = True
-            t = now()
             if not safe and t - last_life > SILENCE_S:
                 safe = True
                 good_alives = 0

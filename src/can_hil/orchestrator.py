@@ -156,8 +156,9 @@ def run_emulation(
     kill_at, restart_at, bad_at = _parse_inject(inject or [], sc.duration_s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    for stale in ("bus.log", "summary.json", "rig.npz", "sensor.json", *(p.name for p in out.glob("sensor-*"))):
-        (out / stale).unlink(missing_ok=True)
+    stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json"]
+    for name in stale + [p.name for p in out.glob("sensor-*")]:
+        (out / name).unlink(missing_ok=True)
     run_id = secrets.randbelow(65536)
     shm = f"canhil-{os.getpid()}-{secrets.token_hex(3)}"
     args = {
@@ -218,6 +219,15 @@ def run_emulation(
             procs[role] = pr
             return pr
 
+        if env_bus.get("CAN_INTERFACE") == "socketcan" and shutil.which("candump"):
+            # the real can-utils recorder beside ours: candump.log is what a user would see
+            ch = env_bus.get("CAN_CHANNEL") or os.environ.get("CAN_CHANNEL", "vcan0")
+            cd = subprocess.Popen(["candump", "-L", ch], stdout=open(out / "candump.log", "w"),
+                                  stderr=open(out / "logs" / "candump.log", "w"),
+                                  start_new_session=True)
+            procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
+            procs["candump"].expected_exit = True
+            procs["candump"].ready.set()
         for role in ROLES:
             start(role)
         if bad_at is not None:
@@ -253,7 +263,14 @@ def run_emulation(
             time.sleep(0.05)
         procs["bench"].popen.stdin.write("stop\n")  # type: ignore[union-attr]
         procs["bench"].popen.stdin.close()  # type: ignore[union-attr]
+        if "candump" in procs:
+            procs["bench"].popen.wait(timeout=10)
+            time.sleep(0.2)
+            procs["candump"].popen.send_signal(signal.SIGINT)
         for pr in procs.values():
+            if not pr.ready.is_set():  # e.g. a restarted ECU still starting: not needed now
+                pr.expected_exit = True
+                pr.popen.terminate()
             try:
                 pr.popen.wait(timeout=10)
             except subprocess.TimeoutExpired:
@@ -401,7 +418,8 @@ def summarize(
         "released": sum(s["released"] for s in sensors),
         "instances": len(sensors),
     }
-    log = buslog.read(out / "bus.log")
+    src = out / "candump.log" if (out / "candump.log").exists() else out / "bus.log"
+    log = buslog.read(src)
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     checks = buslog.delivery_check(log, h, tau_m, tau_M)
     d = {"controller": ctrl.name}
@@ -435,6 +453,7 @@ def summarize(
             "bus_checks": checks,
             "bus_load": buslog.busload(log),
             "bus_errors_in_log": dict(log.errors),
+        "bus_log": src.name,
             "offline_rms_accel_mps2": offline["rms_accel_mps2"],
             "offline_transmitted": offline["transmitted"],
             "passive_rms_accel_mps2": rms(pas.accel),

@@ -14,11 +14,13 @@ import numpy as np
 RT_PRIORITY = 50
 
 
-def try_realtime(priority: int = RT_PRIORITY) -> bool:
-    """SCHED_FIFO for this process when permitted (root) and not disabled by CAN_HIL_RT=0.
+def try_realtime(role: str, priority: int = RT_PRIORITY) -> bool:
+    """SCHED_FIFO for this process when permitted (root) and allowed by CAN_HIL_RT:
+    "1" (default) every node, "0" none, or a comma-separated list of roles.
 
     The fixed-step loops sleep between steps, so they cannot starve the machine."""
-    if os.environ.get("CAN_HIL_RT", "1") == "0":
+    allowed = os.environ.get("CAN_HIL_RT", "1").strip()
+    if allowed == "0" or (allowed != "1" and role not in allowed.split(",")):
         return False
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -30,14 +32,25 @@ def try_realtime(priority: int = RT_PRIORITY) -> bool:
 now = time.monotonic
 
 
-def sleep_until(deadline: float, spin_s: float = 0.0002) -> None:
-    """Sleep until `deadline` (monotonic s); spin the last `spin_s` for precision."""
-    while True:
-        left = deadline - now()
-        if left <= 0:
-            return
-        if left > spin_s:
-            time.sleep(left - spin_s)
+SPIN_S = float(os.environ.get("CAN_HIL_SPIN_S", "0.0002"))
+
+
+def sleep_until(deadline: float, spin_s: float | None = None) -> float:
+    """Sleep until `deadline` (monotonic s), spinning the last `spin_s` for precision.
+
+    Returns the time it woke.  With spin_s = 0 (CAN_HIL_SPIN_S=0) it costs one
+    clock read and one sleep: the cheapest loop on hosts where syscalls are dear.
+    """
+    spin = SPIN_S if spin_s is None else spin_s
+    t = now()
+    while t < deadline:
+        left = deadline - t
+        if left > spin:
+            time.sleep(left - spin)
+        elif spin == 0:
+            break
+        t = now()
+    return t
 
 
 class StepClock:
@@ -50,6 +63,7 @@ class StepClock:
     def __init__(self, t0: float, dt: float, max_log: int = 2_000_000) -> None:
         self.t0, self.dt = t0, dt
         self.k = 0
+        self.woke = t0
         self.late = np.zeros(min(max_log, 1 << 16))
         self.n = 0
         self.max_log = max_log
@@ -60,8 +74,8 @@ class StepClock:
     def wait(self) -> int:
         """Block until step self.k is due; record its lateness (s); return k and advance."""
         d = self.due(self.k)
-        sleep_until(d)
-        late = now() - d
+        self.woke = sleep_until(d)
+        late = self.woke - d
         if self.n >= self.late.size and self.late.size < self.max_log:
             self.late = np.resize(self.late, min(self.late.size * 2, self.max_log))
         if self.n < self.late.size:

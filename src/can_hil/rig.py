@@ -43,7 +43,7 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
             ready("rig")
         t0, run_id = wait_for_start(bus)
         clock = StepClock(t0 + 0.5 * dt, dt)
-        rt_sched = try_realtime()
+        rt_sched = try_realtime("rig")
         x = X[0]
         stopped = False
         for k in range(n):

@@ -41,7 +41,7 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
     with open_bus() as bus:
         ready("sensor")
         t0, run_id = wait_for_start(bus)
-        try_realtime()
+        try_realtime("sensor")
         stopped = False
         i0 = max(0, int(np.ceil((now() - t0) / h)))  # > 0 when joining a run under way
         if i0:

@@ -13,6 +13,7 @@ Every frame's requested and actual delay is logged.
 from __future__ import annotations
 
 import csv
+import os
 from collections import deque
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from .delay import BoundedDelay
 from .node import RunStopped, log, ready, run_control, rx_monotonic, wait_for_start, write_json
 from .realtime import now, sleep_until, try_realtime
 
-GUARD_S = 0.001
+GUARD_S = float(os.environ.get("CAN_HIL_SHAPER_GUARD_S", "0.001"))
 SEND_AHEAD_S = 0.0002  # wake this early and spin to the due time
 
 
@@ -96,7 +97,7 @@ def run_shaper(
             t0, run_id = wait_for_start(bus)
         else:
             t0, run_id = now(), 0
-        rt_sched = try_realtime()
+        rt_sched = try_realtime("shaper")
         sh = Shaper(h, tau_m, tau_M, seed, t0, time_base, distribution=distribution)
         rows: list[tuple[int, float, float, float, float]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
@@ -147,10 +148,13 @@ def run_shaper(
                 "actual_delay_min_s": min(act) if act else None,
                 "actual_delay_max_s": max(act) if act else None,
                 "out_of_bounds": sum(1 for a in act if not tau_m <= a <= tau_M),
+                # sent later than scheduled by more than the guard: the host stalled us
+                "late_sends": sum(1 for r in rows if r[3] - r[4] > GUARD_S),
                 "tau_m_s": tau_m,
                 "tau_M_s": tau_M,
                 "seed": seed,
                 "sched_fifo": rt_sched,
+                "guard_s": GUARD_S,
             },
         )
     log("shaper", f"done: {len(rows)} frames forwarded")

@@ -1,0 +1,103 @@
+"""The emulator on a real SocketCAN vcan0 with the real can-utils candump recording.
+
+Runs where vcan0 exists: a Linux host, or the UML guest of the vcan tier
+(.ci/vcan-tier, docs/vcan.md).  The guest has one CPU and ~20-70 us syscalls,
+too slow for two 1 kHz loops beside four other processes, so there the
+scenario is the paper's bump at a 2 ms step (scenarios/bump-2ms.toml), with
+plain sleeps (CAN_HIL_SPIN_S=0), SCHED_FIFO for the shaper only and a 3 ms
+shaper guard against its wake-up jitter; on a real host it is the 1 ms bump
+with the defaults.  Same assertions either way.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from can_hil import buslog
+
+pytestmark = pytest.mark.vcan
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def in_uml() -> bool:
+    try:
+        return "User Mode Linux" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+
+
+def run(channel: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProcess, dict]:
+    env = {**os.environ, "CAN_INTERFACE": "socketcan", "CAN_CHANNEL": channel}
+    scenario = "bump"
+    if in_uml():
+        # SCHED_FIFO for the shaper alone (it sleeps, never spins), a 3 ms jitter guard
+        env.update({"CAN_HIL_RT": os.environ.get("CAN_HIL_RT", "1"), "CAN_HIL_SPIN_S": "0",
+                    "CAN_HIL_SHAPER_GUARD_S": "0.003"})
+        scenario = str(ROOT / "scenarios" / "bump-2ms.toml")
+    p = subprocess.run([sys.executable, "-m", "can_hil.cli", "run", "--scenario", scenario,
+                        "--out", str(out), "--quiet", "--json", *extra],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return p, json.loads(p.stdout)
+
+
+@pytest.fixture(scope="module")
+def bump(vcan_channel, tmp_path_factory):
+    """One bump run.  A run in which the shaper itself reports sends later than its
+    guard (the host stalled the guest) and a delay left its bounds is run again, at
+    most twice more; the test then judges the last run as it is."""
+    for attempt in range(3):
+        out = tmp_path_factory.mktemp(f"vcan-bump-{attempt}")
+        p, s = run(vcan_channel, out)
+        oob = s["bus_checks"]["delays_out_of_bounds"]
+        stalls = s["shaper"]["late_sends"] + s["shaper"]["late_on_arrival"]
+        if oob == 0 or stalls < oob:
+            break
+        print(f"attempt {attempt}: {oob} delays out of bounds, {stalls} stalled frames: again")
+    return out, s
+
+
+def test_candump_log_decodes_only_released_samples_in_bounds(bump):
+    out, s = bump
+    assert s["bus_log"] == "candump.log"  # the real can-utils candump recorded it
+    text = (out / "candump.log").read_text().splitlines()
+    assert text and all(" vcan0 " in ln or " " in ln for ln in text)
+    log = buslog.read(out / "candump.log")
+    assert log.errors == {}  # every frame decodes through the DBC
+    sensor = [json.loads(p.read_text()) for p in out.glob("sensor-*.json")]
+    released = [q for _, q, _ in log.released]
+    assert released == sensor[0]["released_seq"]
+    assert 10 < len(released) < 0.6 * sensor[0]["sampled"], sensor[0]
+    c = buslog.delivery_check(log, 0.02, 0.010, 0.050)
+    assert c["lost"] == c["duplicated"] == c["foreign"] == 0, c
+    assert c["in_order"] and c["same_sequence"] and c["delays_out_of_bounds"] == 0, (c, s["shaper"])
+
+
+def test_hil_result_agrees_with_offline(bump):
+    out, s = bump
+    assert abs(s["rms_vs_offline_percent"]) < 5.0
+    assert s["rms_accel_mps2"] < s["passive_rms_accel_mps2"]
+    rig = np.load(out / "rig.npz")
+    assert rig["t"].size == round(10.0 / s["step_s"])
+
+
+def test_fault_injection_on_vcan(vcan_channel, tmp_path):
+    # restart early: a Python process takes seconds to start inside the guest
+    p, s = run(vcan_channel, tmp_path, "--inject", "bad-frames@2", "--inject",
+               "kill-sensor@3:4")
+    a = s["actuator"]
+    for kind in ("unknown_id", "wrong_dlc", "e2e_crc", "out_of_range"):
+        assert a["rejected"].get(kind, 0) >= 1, a["rejected"]
+    ev = [e[1] for e in a["events"]]
+    assert ev[0] == "enter_safe" and "exit_safe" in ev
+    acc = np.load(tmp_path / "actuator.npz")
+    assert np.all(acc["u"][acc["mode"] == 1] == 0.0)
+    log = buslog.read(tmp_path / "candump.log")
+    assert set(acc["accepted"][:, 0].astype(int)) <= {q for _, q, _ in log.released}
