@@ -13,7 +13,7 @@ test:
 	bash .ci/setup
 	ruff check .
 	$(PY) -m pytest -q -m "not vcan"
-	@if [ -x .ci/vcan-tier ]; then bash .ci/vcan-tier; fi
+	bash .ci/vcan-tier tests/vcan
 
 lint:
 	ruff check . && ruff format --check .
