@@ -46,20 +46,11 @@ def run_summary(sc, name: str, res) -> dict:
     """The JSON object of one run: metrics plus everything needed to reproduce it."""
     from .metrics import summary
 
-    d = {"controller": name, "scenario": sc.name, "scenario_source": sc.source}
+    d = {"controller": name}
     d.update(
         summary(res.accel, res.deflection, res.tyre_load, res.uf, res.sampled, res.transmitted)
     )
-    d.update(
-        {
-            "road": sc.road.describe(),
-            "fault": sc.fault_spec,
-            "seed": sc.seed,
-            "duration_s": sc.duration_s,
-            "step_s": sc.step_s,
-            "delay": sc.delay,
-        }
-    )
+    d.update(sc.provenance())
     return d
 
 

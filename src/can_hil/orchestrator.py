@@ -222,9 +222,12 @@ def run_emulation(
         if env_bus.get("CAN_INTERFACE") == "socketcan" and shutil.which("candump"):
             # the real can-utils recorder beside ours: candump.log is what a user would see
             ch = env_bus.get("CAN_CHANNEL") or os.environ.get("CAN_CHANNEL", "vcan0")
-            cd = subprocess.Popen(["candump", "-L", ch], stdout=open(out / "candump.log", "w"),
-                                  stderr=open(out / "logs" / "candump.log", "w"),
-                                  start_new_session=True)
+            cd = subprocess.Popen(
+                ["candump", "-L", ch],
+                stdout=open(out / "candump.log", "w"),
+                stderr=open(out / "logs" / "candump.log", "w"),
+                start_new_session=True,
+            )
             procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
             procs["candump"].expected_exit = True
             procs["candump"].ready.set()
@@ -436,16 +439,9 @@ def summarize(
     off = simulate(sc, ctrl)
     pas = simulate(sc, None)
     offline = run_summary(sc, ctrl.name, off)
+    d.update(sc.provenance())
     d.update(
         {
-            "scenario": sc.name,
-            "scenario_source": sc.source,
-            "road": sc.road.describe(),
-            "fault": sc.fault_spec,
-            "seed": sc.seed,
-            "duration_s": sc.duration_s,
-            "step_s": sc.step_s,
-            "delay": sc.delay,
             "law": law,
             "bus": bus_desc,
             "sensor_released": sensor.get("released"),
@@ -453,7 +449,7 @@ def summarize(
             "bus_checks": checks,
             "bus_load": buslog.busload(log),
             "bus_errors_in_log": dict(log.errors),
-        "bus_log": src.name,
+            "bus_log": src.name,
             "offline_rms_accel_mps2": offline["rms_accel_mps2"],
             "offline_transmitted": offline["transmitted"],
             "passive_rms_accel_mps2": rms(pas.accel),

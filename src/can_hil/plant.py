@@ -85,6 +85,10 @@ class DiscretePlant:
     C1: np.ndarray  # (2, 4)
     D1: np.ndarray  # (2,)
 
+    def road_input(self, w: np.ndarray) -> np.ndarray:
+        """Gw0 w[k] + Gw1 w[k+1] for k < N from w on the grid k = 0..N; shape (N, 4)."""
+        return np.outer(w[:-1], self.Gw0) + np.outer(w[1:], self.Gw1)
+
 
 def discretize_plant(p: QuarterCar, dt: float) -> DiscretePlant:
     from scipy.linalg import expm

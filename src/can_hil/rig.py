@@ -27,12 +27,10 @@ STALE_STEPS = 10
 
 def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
     dt = sc.step_s
-    n = round(sc.duration_s / dt)
     plant = discretize_plant(sc.plant, dt)
-    t = np.arange(n + 1) * dt
-    rho = np.asarray(sc.fault()(t[:-1]), dtype=float)
-    w = np.asarray(sc.road.w(t), dtype=float)
-    road_term = np.outer(w[:-1], plant.Gw0) + np.outer(w[1:], plant.Gw1)
+    t, rho, w = sc.exogenous(dt)
+    n = rho.size
+    road_term = plant.road_input(w)
     X = np.zeros((n + 1, 4))
     U = np.zeros(n)
     late_cmd = 0

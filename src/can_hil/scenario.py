@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import InputError
 from .fault import RhoProfile, parse_fault
 from .plant import QuarterCar
@@ -55,6 +57,28 @@ class Scenario:
 
     def with_speed(self, speed_kmh: float) -> Scenario:
         return replace(self, road=replace(self.road, speed_kmh=float(speed_kmh)))
+
+    def exogenous(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Grid t = k dt (k = 0..N), true rho[k] (k < N) and road rate w[k] (m/s, k <= N)."""
+        n = round(self.duration_s / dt)
+        if n < 1:
+            raise InputError(f"duration {self.duration_s} s is shorter than one step {dt} s")
+        t = np.arange(n + 1) * dt
+        rho = np.asarray(self.fault()(t[:-1]), dtype=float)
+        return t, rho, np.asarray(self.road.w(t), dtype=float)
+
+    def provenance(self) -> dict[str, Any]:
+        """What a printed number needs to be reproduced."""
+        return {
+            "scenario": self.name,
+            "scenario_source": self.source,
+            "road": self.road.describe(),
+            "fault": self.fault_spec,
+            "seed": self.seed,
+            "duration_s": self.duration_s,
+            "step_s": self.step_s,
+            "delay": self.delay,
+        }
 
     def describe(self) -> str:
         return (

@@ -19,7 +19,6 @@ import numpy as np
 
 from .controller import Controller, delayed_sample_index, discretize
 from .delay import BoundedDelay
-from .errors import InputError
 from .plant import discretize_plant, normalized_tyre_load
 from .scenario import Scenario
 from .trigger import EventTrigger
@@ -69,14 +68,10 @@ def network_bounds(sc: Scenario, ctrl: Controller) -> tuple[float, float, float]
 def simulate(sc: Scenario, ctrl: Controller | None, dt: float | None = None) -> SimResult:
     """Run scenario `sc` with controller `ctrl` (None = passive, u = 0)."""
     dt = sc.step_s if dt is None else dt
-    n_steps = round(sc.duration_s / dt)
-    if n_steps < 1:
-        raise InputError(f"duration {sc.duration_s} s is shorter than one step {dt} s")
     plant = discretize_plant(sc.plant, dt)
-    t = np.arange(n_steps + 1) * dt
-    rho = np.asarray(sc.fault()(t[:-1]), dtype=float)
-    w = np.asarray(sc.road.w(t), dtype=float)
-    road_term = np.outer(w[:-1], plant.Gw0) + np.outer(w[1:], plant.Gw1)
+    t, rho, w = sc.exogenous(dt)
+    n_steps = rho.size
+    road_term = plant.road_input(w)
 
     active = ctrl is not None
     if active:
