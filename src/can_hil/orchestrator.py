@@ -44,6 +44,7 @@ NAMES = {
     "actuator": "actuator ECU",
     "sensor": "sensor ECU",
     "inject": "fault injector",
+    "candump": "candump recorder",
 }
 READY_TIMEOUT_S = 60.0
 
