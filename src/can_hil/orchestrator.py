@@ -465,6 +465,7 @@ def summarize(
     (out / "summary.json").write_text(json.dumps(d, indent=2) + "\n")
     rel = np.array([t for t, _, _ in log.released]) - (log.t0 or 0.0)
     emu = _Run(f"{ctrl.name} (emulated, {law})", rig, rel)
+    off.controller_name = f"{ctrl.name} (offline simulator)"
     write_figures([emu, off, pas], out, source=f"{sc.describe()}; run folder {out}")
     return d
 
