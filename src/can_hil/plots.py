@@ -64,11 +64,16 @@ def write_figures(runs: list, out: str | Path, source: str = "") -> list[Path]:
     paths.append(out / "fig5_accel_psd.png")
 
     fig, ax = _fig("Release instants and inter-event times", "release time (s)", "interval (s)")
-    for r in runs:
+    for j, r in enumerate(runs):
         rt = np.asarray(r.release_time)
         if rt.size > 1:
             ax.stem(
-                rt[1:], np.diff(rt), label=f"{r.controller_name} ({rt.size} packets)", basefmt=" "
+                rt[1:],
+                np.diff(rt),
+                linefmt=f"C{j}-",
+                markerfmt=f"C{j}o",
+                basefmt=" ",
+                label=f"{r.controller_name} ({rt.size} packets)",
             )
     ax.legend()
     fig.text(0.01, 0.01, foot, fontsize=7)
