@@ -169,3 +169,14 @@ def test_cli_analyze_and_bad_input(design: lmi.DesignResult, tmp_path, capsys) -
         a = ap.parse_args(argv)
         with pytest.raises(InputError, match=match):
             a.func(a)
+
+
+def test_shared_output_design_is_certified_between_the_vertices() -> None:
+    """Beyond the paper: shared Cf, Df make the vertex LMIs cover every rho."""
+    d = lmi.synthesize(shared_output=True, max_iter=1)
+    v1, v2 = d.controller.vertices
+    assert np.allclose(v1.Df, v2.Df) and np.allclose(v1.Cf, v2.Cf)
+    assert not np.allclose(v1.Af, v2.Af)
+    assert d.analysis.certified
+    assert d.analysis.rho_points == [0.2, 0.4, 0.6, 0.8, 1.0]
+    assert d.settings["shared_output"] is True

@@ -38,9 +38,9 @@ def _fmt_eigs(ev: list[complex]) -> str:
     return ", ".join(parts) + " (1/s)"
 
 
-def _fmt_omega(Om: np.ndarray | None) -> str:
+def _fmt_omega(Om: np.ndarray | None, eps: float = 1.0) -> str:
     if Om is None:
-        return "n/a (time-triggered)"
+        return "n/a (time-triggered)" if eps == 0 else "n/a"
     return (
         f"[[{Om[0, 0]:.6g} {OMEGA_UNITS[0][0]}, {Om[0, 1]:.3g} {OMEGA_UNITS[0][1]}], "
         f"[{Om[1, 0]:.3g} {OMEGA_UNITS[1][0]}, {Om[1, 1]:.6g} {OMEGA_UNITS[1][1]}]]"
@@ -77,6 +77,12 @@ def add_design_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--solver", default="CLARABEL", help="CLARABEL (default) or SCS")
     p.add_argument("--no-fault-tolerant", action="store_true", help="single vertex rho = rho_max")
     p.add_argument("--time-triggered", action="store_true", help="eps = 0: send every sample")
+    p.add_argument(
+        "--shared-output",
+        action="store_true",
+        help="one Cf, Df for both vertices (beyond the paper): certified for every rho in "
+        "the bounds, not only at the vertices",
+    )
     p.add_argument("--max-iter", type=int, default=10, help="convex-concave rounds (1 = paper)")
     p.add_argument("--name", help="controller name stored in the file")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -158,6 +164,7 @@ def cmd_design(a: argparse.Namespace) -> int:
             eps_min=a.eps_min,
             fault_tolerant=not a.no_fault_tolerant,
             time_triggered=a.time_triggered,
+            shared_output=a.shared_output,
             solver=a.solver,
             verbose=a.verbose,
             max_iter=a.max_iter,
@@ -198,7 +205,7 @@ def cmd_design(a: argparse.Namespace) -> int:
         f"gamma certified:   {res.gamma_certified:.4f} {GAMMA_UNIT}  [Theorem 1 on the "
         f"recovered controller, {an.status}]",
         f"eps:               {res.eps:.6g} (1)",
-        f"Omega:             {_fmt_omega(res.Omega)}",
+        f"Omega:             {_fmt_omega(res.Omega, res.eps)}",
         f"solver:            {res.settings['solver']}, {res.solver_iterations} iterations in "
         f"{len(res.solves)} solves, final residuals prim {res.primal_residual:.2e} "
         f"dual {res.dual_residual:.2e} (relative)",
@@ -261,7 +268,8 @@ def cmd_analyze(a: argparse.Namespace) -> int:
         f"gamma certified:   {gam}  [file claims "
         + ("none" if ctrl.gamma is None else f"{ctrl.gamma:.4f}")
         + "]",
-        f"eps:               {res.eps:.6g} (1), Omega {res.omega_mode}: {_fmt_omega(res.Omega)}",
+        f"eps:               {res.eps:.6g} (1), Omega {res.omega_mode}: "
+        + _fmt_omega(res.Omega, res.eps),
         f"LMIs at rho:       {res.rho_points}; max eig Phi "
         + (
             ", ".join(f"{x:.3e}" for x in res.lmi_max_eig.get("Phi", []))

@@ -886,10 +886,14 @@ class _Theorem2:
         eps_min: float,
         triggered: bool,
         sy: np.ndarray,
+        shared_output: bool = False,
     ) -> None:
         self.pm, self.vertices, self.sy = pm, vertices, sy
         self.tau_m, self.eta_M = tau_m, h + tau_M
         self.eps_min, self.triggered = eps_min, triggered
+        # shared_output: one W1 (Df) and one W2 (Cf) for all vertices, so the
+        # interpolated controller's closed loop is affine in rho (docs/lmi.md)
+        self.shared_output = shared_output
 
     def build(
         self, c: _Centers, gamma: float | None = None, bound: float = 1e4
@@ -937,9 +941,11 @@ class _Theorem2:
         d = self.eta_M - self.tau_m
         tm = self.tau_m
         lmis = []
+        W1s = cp.Variable((NU, nx), name="W1") if self.shared_output else None
+        W2s = cp.Variable((nx, NY), name="W2") if self.shared_output else None
         for j, rho in enumerate(self.vertices):
-            W1 = cp.Variable((NU, nx), name=f"W1_{j}")
-            W2 = cp.Variable((nx, NY), name=f"W2_{j}")
+            W1 = W1s if W1s is not None else cp.Variable((NU, nx), name=f"W1_{j}")
+            W2 = W2s if W2s is not None else cp.Variable((nx, NY), name=f"W2_{j}")
             W3 = cp.Variable((nx, nx), name=f"W3_{j}")
             W4 = cp.Variable((nx, nx), name=f"W4_{j}")
             v[f"W{j}"] = (W1, W2, W3, W4)
@@ -1170,6 +1176,7 @@ def synthesize(
     eps_min: float = 0.5,
     fault_tolerant: bool = True,
     time_triggered: bool = False,
+    shared_output: bool = False,
     solver: str = "CLARABEL",
     verbose: bool = False,
     max_iter: int = 10,
@@ -1187,6 +1194,12 @@ def synthesize(
     fault_tolerant: False = Theorem 2 at the single vertex rho = rho_max
         (the paper's design "without the polytope"); True = both vertices.
     time_triggered: eps = 0, the trigger rows drop out (every sample sent).
+    shared_output: (beyond the paper) one Cf and one Df for both vertices,
+        only Af, Bf vary with rho.  Then the closed loop of the interpolated
+        controller is affine in rho, the two vertex LMIs imply the LMI at
+        every rho in the bounds, and the re-certification (a) imposes
+        Theorem 1 at the vertices AND the interior points.  With the paper's
+        free Cf_j, Df_j the vertex LMIs say nothing about interior rho.
     max_iter, rtol: convex-concave rounds (round 1 = Theorem 2 as printed)
         and the relative gamma improvement below which they stop.
     Each round minimizes gamma, then re-solves at gamma (1 + b), b in
@@ -1224,10 +1237,13 @@ def synthesize(
     vertices = [hi, lo] if fault_tolerant else [hi]
     sc = plant_scaling(plant)
     pm = sc.plant(plant)
-    t2 = _Theorem2(pm, vertices, h, tau_m, tau_M, eps_min, trig, sc.sy)
+    shared_output = bool(shared_output and fault_tolerant)
+    t2 = _Theorem2(pm, vertices, h, tau_m, tau_M, eps_min, trig, sc.sy, shared_output)
     centers = t2.initial_centers(sc.sy)
-    kind = ("fault-tolerant" if fault_tolerant else "non-fault-tolerant") + (
-        ", event-triggered" if trig else ", time-triggered"
+    kind = (
+        ("fault-tolerant" if fault_tolerant else "non-fault-tolerant")
+        + (" (shared Cf, Df)" if shared_output else "")
+        + (", event-triggered" if trig else ", time-triggered")
     )
     say(
         f"design: {kind}, vertices rho = {vertices}, h = {h * 1e3:g} ms, "
@@ -1391,7 +1407,10 @@ def synthesize(
         Oms = np.diag(1.0 / sc.sy) @ v["Om"].value @ np.diag(1.0 / sc.sy)
         Om_si = (Oms + Oms.T) / 2
     ctrl = Controller(
-        name=name or ("ft" if fault_tolerant else "nft") + ("-tt" if not trig else ""),
+        name=name
+        or ("ft" if fault_tolerant else "nft")
+        + ("-shared" if shared_output else "")
+        + ("-tt" if not trig else ""),
         vertices=tuple(
             Vertex(float(r), *(np.asarray(g_, dtype=float) for g_ in gs))
             for r, gs in zip(vertices, gains, strict=True)
@@ -1417,9 +1436,17 @@ def synthesize(
         )
 
     # (a) Theorem 1 re-certifies the recovered controller at the claimed gamma
-    say("  re-certifying with Theorem 1 ...")
+    # with shared Cf, Df the claim covers every rho in the bounds: certify on the grid
+    an_pts = pts if shared_output else None
+    say(f"  re-certifying with Theorem 1 at rho = {an_pts or vertices} ...")
     an = analyze(
-        ctrl, plant, solver=solver, verbose=verbose, gamma_claim=gamma * (1 + 1e-4), progress=say
+        ctrl,
+        plant,
+        rho_points=an_pts,
+        solver=solver,
+        verbose=verbose,
+        gamma_claim=gamma * (1 + 1e-4),
+        progress=say,
     )
     if not an.certified or an.gamma is None:
         raise fail(
@@ -1437,6 +1464,8 @@ def synthesize(
         "eps_min": eps_min if trig else 0.0,
         "fault_tolerant": fault_tolerant,
         "time_triggered": not trig,
+        "shared_output": shared_output,
+        "certified_rho_points": an.rho_points,
         "solver": solver,
         "scaling": {"tx": sc.tx.tolist(), "su_N": sc.su, "sy": sc.sy.tolist()},
     }
@@ -1558,7 +1587,7 @@ def _design_failure(
         return i.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE)
 
     if trig:
-        tt = _Theorem2(t2.pm, t2.vertices, h, tau_m, tau_M, eps_min, False, t2.sy)
+        tt = _Theorem2(t2.pm, t2.vertices, h, tau_m, tau_M, eps_min, False, t2.sy, t2.shared_output)
         if feasible(tt):
             return DesignError(
                 f"{what} infeasible with the trigger constraint eps >= eps_min = {eps_min:g} "
@@ -1569,7 +1598,9 @@ def _design_failure(
             )
 
     def tt_scaled(k: float) -> _Theorem2:
-        return _Theorem2(t2.pm, t2.vertices, h * k, tau_m * k, tau_M * k, eps_min, False, sy)
+        return _Theorem2(
+            t2.pm, t2.vertices, h * k, tau_m * k, tau_M * k, eps_min, False, sy, t2.shared_output
+        )
 
     k_tiny = min(1.0, 1e-3 / eta)  # h + tau_M scaled down to 1 ms
     if k_tiny < 1.0 and feasible(tt_scaled(k_tiny)):
@@ -1736,10 +1767,21 @@ def hinf_references(
     A, B1, Cz = pm["A"], pm["B1"], pm["Cz"]
     n = A.shape[0]
     peak, wp = _peak_gain(lambda w: Cz @ np.linalg.solve(1j * w * np.eye(n) - A, B1))
+    # tyre-hop invariant point: at w1 = sqrt(kt/mu) the force between the masses
+    # hardly moves the body (exactly not when ct = 0), so |G(j w1)| is the floor
+    # for any controller with bounded gain
+    w1 = math.sqrt(plant.kt / plant.mu)
+    Gw1 = Cz @ np.linalg.solve(1j * w1 * np.eye(n) - A, B1)
+    Gu1 = Cz @ np.linalg.solve(1j * w1 * np.eye(n) - A, pm["B"]) + pm["Dz"]
     out: dict[str, Any] = {
         "units": "gain from dzr/dt (m/s) to [zs'' (m/s^2), zs - zu (m)]",
         "lower_bound": hinf_lower_bound(plant, solver),
         "passive": {"hinf": peak, "w_peak_rad_s": wp},
+        "invariant_point": {
+            "w_rad_s": w1,
+            "passive_gain": float(np.linalg.norm(Gw1, 2)),
+            "force_to_accel_m_s2_per_N": float(abs(Gu1[0, 0])),
+        },
         "rho": rho,
         "controllers": {},
     }

@@ -1,0 +1,107 @@
+"""CLARABEL vs SCS on the paper's design problem, in the same run.
+
+    python benchmarks/bench_design.py            # the Theorem-2 SDP (round 1) with each solver
+    python benchmarks/bench_design.py --full     # also the whole verified synthesize()
+
+Part 1 solves the identical cvxpy problem (Table 1, h = 20 ms, tau in
+[10, 50] ms, rho in [0.2, 1], eps >= 0.5, the paper's Lemma-2 tangent
+points) with each solver and prints wall time (s), iterations, residuals,
+the gamma reached and the time ratio.  Part 2 (--full) times
+lmi.synthesize(max_iter=N) end to end -- margin back-off, recovery,
+checks and the Theorem-1 re-certification all run on the chosen solver --
+and prints the claimed and certified gamma, or the error if a solver
+cannot deliver a verified controller.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+from can_hil import lmi
+from can_hil.plant import QuarterCar
+
+UNIT = "(m/s^2|m)/(m/s)"
+
+
+def sdp_once(solver: str) -> dict:
+    plant = QuarterCar()
+    sc = lmi.plant_scaling(plant)
+    t2 = lmi._Theorem2(sc.plant(plant), [1.0, 0.2], 0.02, 0.01, 0.05, 0.5, True, sc.sy)
+    prob, v, _, _ = t2.build(t2.initial_centers(sc.sy))
+    t0 = time.perf_counter()
+    info = lmi._solve(prob, solver)
+    wall = time.perf_counter() - t0
+    g = v["g"].value
+    return {
+        "solver": solver,
+        "status": info.status,
+        "solver_status": info.solver_status,
+        "iterations": info.iterations,
+        "primal_residual": info.primal_residual,
+        "dual_residual": info.dual_residual,
+        "time_s": wall,
+        "gamma": None if g is None else float(g) ** 0.5 / sc.sw,
+    }
+
+
+def full_once(solver: str, max_iter: int) -> dict:
+    t0 = time.perf_counter()
+    try:
+        r = lmi.synthesize(solver=solver, max_iter=max_iter)
+        out = {
+            "ok": True,
+            "status": r.status,
+            "gamma": r.gamma,
+            "gamma_certified": r.gamma_certified,
+            "rounds": r.iterations,
+        }
+    except lmi.DesignError as exc:
+        out = {"ok": False, "status": exc.status, "error": str(exc)}
+    out.update(solver=solver, time_s=time.perf_counter() - t0)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--full", action="store_true", help="also time the whole synthesize()")
+    ap.add_argument("--max-iter", type=int, default=1, help="convex-concave rounds for --full")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    res: dict = {"sdp": [sdp_once(s) for s in ("CLARABEL", "SCS")]}
+    c, s = res["sdp"]
+    res["sdp_time_ratio_scs_over_clarabel"] = s["time_s"] / c["time_s"]
+    if a.full:
+        res["full"] = [full_once(sv, a.max_iter) for sv in ("CLARABEL", "SCS")]
+        res["full_time_ratio_scs_over_clarabel"] = (
+            res["full"][1]["time_s"] / res["full"][0]["time_s"]
+        )
+    if a.json:
+        print(json.dumps(res))
+        return
+    print("Theorem 2 SDP, paper example (round 1, 446 variables, LMIs 2 x 55x55):")
+    for r in res["sdp"]:
+        gam = "n/a" if r["gamma"] is None else f"{r['gamma']:.4f} {UNIT}"
+        print(
+            f"  {r['solver']:<9} {r['time_s']:8.2f} s  {r['iterations']:6d} it  "
+            f"{r['solver_status']:<14} gamma = {gam}  "
+            f"res prim {r['primal_residual']:.1e} dual {r['dual_residual']:.1e} (relative)"
+        )
+    print(f"  time ratio SCS / CLARABEL: {res['sdp_time_ratio_scs_over_clarabel']:.1f}")
+    if a.full:
+        print(f"synthesize(max_iter={a.max_iter}), verified end to end:")
+        for r in res["full"]:
+            if r["ok"]:
+                detail = (
+                    f"{r['status']}, claimed gamma = {r['gamma']:.4f}, certified "
+                    f"{r['gamma_certified']:.4f} {UNIT}"
+                )
+            else:
+                detail = f"FAILED ({r['status']}): {r['error']}"
+            print(f"  {r['solver']:<9} {r['time_s']:8.2f} s  {detail}")
+        print(f"  time ratio SCS / CLARABEL: {res['full_time_ratio_scs_over_clarabel']:.1f}")
+
+
+if __name__ == "__main__":
+    main()
