@@ -1,7 +1,7 @@
 """CLARABEL vs SCS on the paper's design problem, in the same run.
 
     python benchmarks/bench_design.py            # the Theorem-2 SDP (round 1) with each solver
-    python benchmarks/bench_design.py --full     # also the whole verified synthesize()
+    python benchmarks/bench_design.py --full     # also the whole verified synthesize() (SCS: slow)
 
 Part 1 solves the identical cvxpy problem (Table 1, h = 20 ms, tau in
 [10, 50] ms, rho in [0.2, 1], eps >= 0.5, the paper's Lemma-2 tangent
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 
 from can_hil import lmi
@@ -46,10 +47,14 @@ def sdp_once(solver: str) -> dict:
     }
 
 
+def _progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
 def full_once(solver: str, max_iter: int) -> dict:
     t0 = time.perf_counter()
     try:
-        r = lmi.synthesize(solver=solver, max_iter=max_iter)
+        r = lmi.synthesize(solver=solver, max_iter=max_iter, progress=_progress)
         out = {
             "ok": True,
             "status": r.status,
@@ -69,7 +74,10 @@ def main() -> None:
     ap.add_argument("--max-iter", type=int, default=1, help="convex-concave rounds for --full")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
-    res: dict = {"sdp": [sdp_once(s) for s in ("CLARABEL", "SCS")]}
+    res: dict = {"sdp": []}
+    for sv in ("CLARABEL", "SCS"):
+        res["sdp"].append(sdp_once(sv))
+        _progress(f"SDP {sv}: {res['sdp'][-1]['time_s']:.2f} s, gamma {res['sdp'][-1]['gamma']}")
     c, s = res["sdp"]
     res["sdp_time_ratio_scs_over_clarabel"] = s["time_s"] / c["time_s"]
     if a.full:

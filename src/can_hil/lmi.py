@@ -61,6 +61,7 @@ NU = 1  # actuators (m = 1: two polytope vertices)
 LMI_MARGIN = 1e-7  # strictness margin of "< 0" / "> 0" constraints (scaled units)
 ANALYSIS_REG = 1e-6  # weight of the trace regularization of the analysis SDP
 CHECK_TOL = 1e-6  # relative gamma tolerance of the re-certification (a)
+POS_MARGIN_FRACTION = 1e-3  # analysis margin problem: "> 0" constraints get t / 1000
 INTERIOR_RHO = (0.2, 0.4, 0.6, 0.8, 1.0)
 BACKOFFS = (
     1e-3,
@@ -607,11 +608,15 @@ class _Theorem1:
         t = cp.Variable(name="t")
         n = self.n
         cons = [self._rs(v) >> 0, t <= 1.0]
+        # the "> 0" constraints only need to be strict, not to carry the full
+        # margin: some have tiny natural scales (P on nearly unobservable
+        # modes, Omega on a barely weighted output) that would cap t
+        tp = POS_MARGIN_FRACTION * t
         for e in self._positives(v).values():
             if e.ndim == 2:
-                cons += [e >> t * np.eye(e.shape[0]), e << self.BOUND * np.eye(e.shape[0])]
+                cons += [e >> tp * np.eye(e.shape[0]), e << self.BOUND * np.eye(e.shape[0])]
             else:
-                cons += [e >= t, e <= self.BOUND]
+                cons += [e >= tp, e <= self.BOUND]
         lmis = self._lmis(v)
         cons += [L << -t * np.eye(L.shape[0]) for L in lmis]
         prob = cp.Problem(cp.Maximize(t), cons)
@@ -762,11 +767,17 @@ def analyze(
         + ("failed" if g_min is None else f"gamma = {g_min:.6g}")
         + f" ({info_min.solver_status}, {info_min.iterations} it, {info_min.solve_time_s:.2f} s)"
     )
-    if g_min is not None and (best_gamma is None or g_min * (1 + rtol / 10) < best_gamma):
-        gc = g_min * (1 + rtol / 10)
-        out = attempt(gc)
-        if out["ok"]:
-            best, best_gamma = out, gc
+    if g_min is not None:
+        # margins sit near the noise floor for ill-conditioned loops (t ~ 1e-7),
+        # so a single rejection is not conclusive: try a few back-offs first
+        for bo in (rtol / 10, rtol, 3 * rtol, 10 * rtol, 30 * rtol):
+            gc = g_min * (1 + bo)
+            if best_gamma is not None and gc >= best_gamma:
+                break
+            out = attempt(gc)
+            if out["ok"]:
+                best, best_gamma = out, gc
+                break
     if best is None:
         # bisection on the margin problem: find a feasible upper end first
         lo = g_lo
