@@ -94,7 +94,7 @@ def main() -> None:
         print(
             f"  {r['solver']:<9} {r['time_s']:8.2f} s  {r['iterations']:6d} it  "
             f"{r['solver_status']:<14} gamma = {gam}  "
-            f"res prim {r['primal_residual']:.1e} dual {r['dual_residual']:.1e} (relative)"
+            f"res prim {r['primal_residual']:.1e} dual {r['dual_residual']:.1e} (solver-reported)"
         )
     print(f"  time ratio SCS / CLARABEL: {res['sdp_time_ratio_scs_over_clarabel']:.1f}")
     if a.full:

@@ -208,7 +208,7 @@ def cmd_design(a: argparse.Namespace) -> int:
         f"Omega:             {_fmt_omega(res.Omega, res.eps)}",
         f"solver:            {res.settings['solver']}, {res.solver_iterations} iterations in "
         f"{len(res.solves)} solves, final residuals prim {res.primal_residual:.2e} "
-        f"dual {res.dual_residual:.2e} (relative)",
+        f"dual {res.dual_residual:.2e} (solver-reported)",
         f"worst LMI margin:  {res.worst_margin:.3e} (scaled units, > 0 required)",
         f"solve time:        {res.solve_time_s:.2f} s (Theorem 2), {res.total_time_s:.2f} s total",
         f"problem size:      {res.n_variables} variables, {res.n_constraints} constraints, "
@@ -282,7 +282,7 @@ def cmd_analyze(a: argparse.Namespace) -> int:
         lines += [
             f"solver:            {s.solver}, {s.iterations} iterations in {res.n_solves} solves, "
             f"final {s.solver_status}, residuals prim {s.primal_residual:.2e} "
-            f"dual {s.dual_residual:.2e} (relative)",
+            f"dual {s.dual_residual:.2e} (solver-reported)",
             f"solve time:        {s.solve_time_s:.2f} s",
             f"problem size:      {s.n_variables} variables, {s.n_constraints} constraints, "
             f"LMI sizes {s.lmi_dims}",

@@ -1238,9 +1238,9 @@ def synthesize(
         # the e row of Theorem 1 is -(1 - eps^2) Omega + (positive terms): never < 0
         raise DesignError(
             f"trigger constraint set infeasible: eps >= eps_min = {eps_min:g} >= 1 makes the "
-            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (a trigger that may hold a sample "
-            "as long as the error stays below the signal never converges); lower eps_min "
-            "below 1 (the paper uses 0.5)",
+            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (with eps >= 1 the trigger may hold "
+            "a sample whose error is as large as the signal itself); lower eps_min below 1 (the "
+            "paper uses 0.5)",
             "infeasible",
             "trigger",
         )
@@ -1326,6 +1326,16 @@ def synthesize(
             if good:
                 break
         if not good:
+            if it == 1 and tval is not None and float(tval) > 0:
+                raise DesignError(
+                    f"Theorem 2 LMIs (37): solver {solver} reports a margin t = {float(tval):.3g} "
+                    f"at gamma = {gc:.6g}, but the returned point violates the LMIs (our "
+                    f"eigenvalue check; {infom.solver_status}, residuals prim "
+                    f"{infom.primal_residual:.1e} dual {infom.dual_residual:.1e}): the solver is "
+                    "too inaccurate for this problem; use CLARABEL",
+                    "inaccurate",
+                    "theorem2",
+                )
             if it == 1:
                 tv = "n/a" if tval is None else f"{float(tval):.3g}"
                 pre = (
