@@ -91,8 +91,9 @@ def test_report_runs(capsys):
 
     rep = run_report(speeds=(30,), progress=False)
     text = format_report(rep)
-    assert "0.4293" in text and "Fig. 9" in text
     row = rep["rows"][0]
+    assert "0.4293" in text and "Fig. 9" in text  # the paper's figure beside ours
+    assert f"{row['ours']['ft']['rms']:6.4f}" in text  # our computed figure is printed
     assert row["ours"]["ft"]["rms"] < row["ours"]["passive"]["rms"]
 
 

@@ -14,10 +14,12 @@ import sys
 import time
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
 from can_hil import buslog
+from can_hil import frames as fr
 from can_hil.netns import list_netns
 
 pytestmark = [
@@ -72,8 +74,14 @@ def test_bump_rig_matches_offline_and_beats_passive(bump_run):
     out, s, _, _, _ = bump_run
     rig = np.load(out / "rig.npz")
     rms = float(np.sqrt(np.mean(rig["accel"] ** 2)))
-    assert rms == pytest.approx(s["rms_accel_mps2"])
-    assert abs(rms / s["offline_rms_accel_mps2"] - 1) < 0.05
+    # the offline figure is recomputed here, not taken from the run's own summary
+    from can_hil import controller
+    from can_hil.metrics import rms as rms_of
+    from can_hil.scenario import load
+    from can_hil.simulate import simulate
+
+    offline = rms_of(simulate(load("bump"), controller.load("paper")).accel)
+    assert abs(rms / offline - 1) < 0.05
     assert rms < s["passive_rms_accel_mps2"]
     assert rig["t"].size == 10_000
     a = json.loads((out / "actuator.json").read_text())
@@ -118,15 +126,19 @@ def test_bad_frames_and_dead_sensor_never_reach_the_controller(tmp_path):
     assert p.returncode == 0, p.stderr
     a = json.loads((tmp_path / "actuator.json").read_text())
     rej = a["rejected"]
-    for kind in ("unknown_id", "wrong_dlc", "e2e_crc", "out_of_range", "e2e_counter_repeated",
+    for kind in ("unknown_id", "wrong_dlc", "e2e_crc", "out_of_range", "seq_repeated",
                  "e2e_counter_wrong_sequence"):
         assert rej.get(kind, 0) >= 1, (kind, rej)
-    # every sample the controller used was released by a sensor ECU, unaltered in range
+    # every sample that passed the gate is a released frame's sample, value for value
     log = buslog.read(tmp_path / "bus.log")
-    released = {s for _, s, _ in log.released}
+    released = {q: fr.decode(can.Message(arbitration_id=0x80, data=d, is_extended_id=False))
+                for _, q, d in log.released}
     acc = np.load(tmp_path / "actuator.npz")
-    used = acc["accepted"][:, 0].astype(int)
-    assert set(used) <= released and len(used) == len(set(used))
+    valid = acc["valid_samples"]
+    assert len(valid) > 50 and len(set(valid[:, 0])) == len(valid)
+    for q, _, _, accel, defl in valid:
+        r = released[int(q)]
+        assert (accel, defl) == pytest.approx((r["BodyAccel"], r["SuspDefl"]), abs=1e-9)
     # the sensor died at 4 s (its last heartbeat up to 100 ms before): safe state once
     # 250 ms pass without one, back after the restart at 6 s
     ev = a["events"]
@@ -166,7 +178,7 @@ def _role_pids(role: str) -> list[int]:
 
 
 def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
-    before_ns = set(list_netns())
+    before_ns, before_shm = set(list_netns()), shm_blocks()
     proc = subprocess.Popen([sys.executable, "-m", "can_hil.cli", "run", "--out", str(tmp_path),
                              "--quiet"], env=ENV, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
@@ -181,10 +193,11 @@ def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
     assert _wait_for(lambda: not any(_role_pids(r) for r in ("rig", "sensor", "shaper",
                                                             "bench")), 10)
     assert set(list_netns()) == before_ns
+    assert shm_blocks() == before_shm
 
 
 def test_ctrl_c_stops_everything(tmp_path):
-    before_ns = set(list_netns())
+    before_ns, before_shm = set(list_netns()), shm_blocks()
     proc = subprocess.Popen([sys.executable, "-m", "can_hil.cli", "run", "--out", str(tmp_path)],
                             env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert _wait_for(lambda: bool(_role_pids("rig")), 60)
@@ -195,3 +208,4 @@ def test_ctrl_c_stops_everything(tmp_path):
     assert _wait_for(lambda: not any(_role_pids(r) for r in ("rig", "sensor", "shaper",
                                                             "actuator", "bench")), 10)
     assert set(list_netns()) == before_ns
+    assert shm_blocks() == before_shm

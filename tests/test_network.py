@@ -26,7 +26,6 @@ def test_trigger_crafted_sequence():
 
 def test_trigger_weighting_matrix_matters():
     y0, y1 = np.array([1.0, 1.0]), np.array([1.0, 1.6])
-    assert not EventTrigger(0.5, np.diag([1.0, 1.0])).check(y0) or True
     a, b = EventTrigger(0.5, np.diag([1.0, 1.0])), EventTrigger(0.5, np.diag([1.0, 0.1]))
     for tr in (a, b):
         tr.check(y0)

@@ -93,3 +93,47 @@ def test_random_road_runs_and_is_reproducible(paper):
     assert np.array_equal(a.accel, b.accel) and a.transmitted == b.transmitted
     c = simulate(replace(sc, seed=5, road=replace(sc.road, seed=5)), paper)
     assert not np.allclose(a.accel, c.accel)
+
+
+def test_worst_case_delay_loop_settles(paper):
+    """Every packet delayed by tau_M: the sampled, delayed loop still settles."""
+    sc = replace(load("bump"), delay="max")
+    act, pas = simulate(sc, paper), simulate(sc, None)
+    assert np.allclose(act.delay, 0.050)
+    assert rms(act.accel) < rms(pas.accel)
+    assert np.max(np.abs(act.accel[-1000:])) < 0.01 * np.max(np.abs(act.accel))
+
+
+def _eta_reference(t_arr, seq, t, h):
+    """t - eta(t) straight from eq. 12: find the packet held at t and the piece I_j."""
+    k = np.searchsorted(t_arr, t, side="right") - 1
+    if k < 0:
+        return None
+    j = 1
+    while not (t_arr[k] + (j - 1) * h <= t + 1e-12 < t_arr[k] + j * h):
+        j += 1
+    return seq[k] * h + (j - 1) * h
+
+
+def test_delayed_state_index_follows_eq12(paper, bump_runs):
+    """The runtime's delayed-state instant, against an independent reading of eq. 12."""
+    sc, act, _ = bump_runs
+    dd = ctl.discretize(paper, sc.step_s)
+    sps, h = dd.steps_per_sample, paper.network.h
+    arr_step = np.rint(act.arrival_time / sc.step_s).astype(int)
+    t_arr = arr_step * sc.step_s
+    # the ZOH holds the newest packet when several arrive in one step
+    keep = np.append(arr_step[1:] != arr_step[:-1], True)
+    t_arr, seq = t_arr[keep], act.release_seq[keep]
+    checked = 0
+    for k in range(0, act.u.size, 7):
+        t = k * sc.step_s
+        ref = _eta_reference(t_arr, seq, t, h)
+        if ref is None:
+            continue
+        i = np.searchsorted(t_arr, t, side="right") - 1
+        got = ctl.delayed_sample_index(int(seq[i]), int(arr_step[keep][i]), k, sps) * h
+        assert got == pytest.approx(ref), t
+        assert paper.network.tau_m - 1e-9 <= t - got < h + paper.network.tau_M + 1e-9  # eq. 14
+        checked += 1
+    assert checked > 1000

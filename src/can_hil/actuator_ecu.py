@@ -47,27 +47,46 @@ def make_runtime(ctrl: Controller, dt: float, law: str):
 
 
 class SampleGate:
-    """Every check a delivered frame must pass before it may reach the controller."""
+    """Every check a delivered frame must pass before it may reach the controller.
+
+    Order: DBC layout, DLC, CRC and range (decode); sequence number against the
+    local clock; then the E2E alive counter.  A frame whose counter jumps
+    (WRONG_SEQUENCE) is rejected without becoming the reference, so one forged or
+    corrupted frame does not also cost the next genuine one; RESYNC_AFTER such
+    frames in a row are a restarted sender, and the reference follows it.  Up to
+    MAX_DELTA - 1 lost frames are tolerated (the sequence number catches long gaps).
+    """
+
+    MAX_DELTA = 3
+    RESYNC_AFTER = 3
 
     def __init__(self, sps: int) -> None:
         self.sps = sps
-        self.e2e = fr.E2EReceiver(fr.SENSOR_SAMPLE)
+        self.e2e = fr.E2EReceiver(fr.SENSOR_SAMPLE, max_delta=self.MAX_DELTA)
         self.last_seq: int | None = None
         self.rejects: Counter[str] = Counter()
         self.accepted = 0
+        self._wrong_in_row = 0
 
     def check(self, d: fr.Decoded, k: int) -> tuple[int, np.ndarray] | str:
         """(seq, y) for a valid delivered sample at step k, else the reject reason."""
         if not d.ok:
             return d.error.value if d.error else "invalid"
-        cc = self.e2e.check_decoded(d)
-        if not cc.accept:
-            return f"e2e_counter_{cc.status.value}"
         seq = fr.unwrap_seq(int(d["Seq"]), k // self.sps)
         if self.last_seq is not None and seq <= self.last_seq:
             return "seq_repeated"
         if seq * self.sps > k:
             return "seq_from_future"
+        ref = self.e2e.last
+        cc = self.e2e.check_decoded(d)
+        if cc.status == fr.CounterStatus.WRONG_SEQUENCE:
+            self._wrong_in_row += 1
+            if self._wrong_in_row < self.RESYNC_AFTER:
+                self.e2e.last = ref  # not a reference until it proves to be the sender
+            return f"e2e_counter_{cc.status.value}"
+        if not cc.accept:
+            return f"e2e_counter_{cc.status.value}"
+        self._wrong_in_row = 0
         self.last_seq = seq
         self.accepted += 1
         return seq, np.array([float(d["BodyAccel"]), float(d["SuspDefl"])])
@@ -85,6 +104,7 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
     RHO = np.zeros(n)
     MODE = np.zeros(n, dtype=np.int8)
     accepted: list[tuple[int, int, float]] = []
+    used: list[tuple[int, int, float, float, float]] = []  # every valid sample: seq, k, t, y
     rejects_log: list[tuple[float, str, str, str]] = []
     events: list[tuple[float, str]] = []
     status_every = max(1, round(STATUS_PERIOD_S / dt))
@@ -105,17 +125,21 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
             sample = None
             while (msg := bus.recv(timeout=0)) is not None:
                 d = fr.decode(msg)
-                if d.name == fr.SENSOR_SAMPLE_DELIVERED or (
-                    d.error is not None and msg.arbitration_id not in (fr.ID_SENSOR_SAMPLE,)
-                ):
+                fid = msg.arbitration_id
+                if fid == fr.ID_SENSOR_SAMPLE_DELIVERED or d.error == fr.ErrorKind.UNKNOWN_ID:
                     r = gate.check(d, k)
                     if isinstance(r, str):
                         gate.rejects[r] += 1
                         rejects_log.append((t - t0, f"0x{msg.arbitration_id:X}", r, d.detail))
                         continue
                     sample = r  # the newest valid sample wins (all are in order)
+                    used.append((r[0], k, t - t0, float(r[1][0]), float(r[1][1])))
                     last_life = t
-                elif d.name == fr.SENSOR_ALIVE:
+                elif fid == fr.ID_SENSOR_ALIVE:
+                    if not d.ok:
+                        gate.rejects[f"alive_{d.error.value if d.error else 'invalid'}"] += 1
+                        good_alives = 0
+                        continue
                     cc = alive.check_decoded(d)
                     running = int(d["SensorState"]) == int(fr.SensorState.RUNNING)
                     if cc.accept and running:
@@ -162,6 +186,7 @@ def run_actuator(sc: Scenario, ctrl: Controller, shm: str, out: Path, law: str =
         rho_meas=RHO[:n],
         mode=MODE[:n],
         accepted=np.array(accepted, dtype=float).reshape(-1, 3),
+        valid_samples=np.array(used, dtype=float).reshape(-1, 5),
     )
     with open(out / "actuator_rejects.csv", "w", newline="") as f:
         w = csv.writer(f)

@@ -3,8 +3,8 @@
 At scene time `at` it takes the last genuine SensorSampleDelivered frame it
 saw and sends, 30 ms apart: an unknown ID, a wrong DLC, a corrupted payload
 (E2E CRC fails), a frame whose value is out of the DBC range (valid CRC),
-the genuine frame again (repeated E2E counter), and a frame whose E2E
-counter jumps ahead (frames lost).  None of them may reach the controller.
+the genuine frame again (a repeated sequence number), and a plausible next
+sample whose E2E counter jumps ahead (frames lost).  None of them may reach the controller.
 Values are built through cantools and the E2E library like every frame.
 (A non-finite value cannot be carried: every signal is an integer on the bus.)
 """
@@ -57,8 +57,16 @@ def bad_frames(genuine: can.Message) -> list[tuple[str, can.Message]]:
         ("wrong_dlc", m(fid, data[:5])),
         ("e2e_crc", m(fid, bytes(corrupt))),
         ("out_of_range", m(fid, _protected({**sig, "BodyAccel": 52.0}, (c + 1) % 16))),
-        ("e2e_counter_repeated", m(fid, data)),
-        ("e2e_counter_wrong_sequence", m(fid, _protected(sig, (c + 5) % 16))),
+        ("seq_repeated", m(fid, data)),
+        # a plausible next sample (sent 40 ms later, when its instant has passed) whose
+        # alive counter jumps: only the E2E counter check can catch it
+        (
+            "e2e_counter_wrong_sequence",
+            m(
+                fid,
+                _protected({**sig, "Seq": (int(sig["Seq"]) + 1) % fr.SEQ_MODULUS}, (c + 5) % 16),
+            ),
+        ),
     ]
 
 
@@ -83,6 +91,8 @@ def run_inject(at: float) -> int:
             if not fr.decode(msg).ok:
                 continue
             kind, frame = bad_frames(msg)[sent]
+            if kind == "e2e_counter_wrong_sequence":
+                time.sleep(0.04)
             bus.send(frame)
             sent += 1
             log("inject", f"sent {kind} at scene {time.monotonic() - t0:.3f} s")

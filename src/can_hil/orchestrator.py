@@ -268,7 +268,10 @@ def run_emulation(
         procs["bench"].popen.stdin.write("stop\n")  # type: ignore[union-attr]
         procs["bench"].popen.stdin.close()  # type: ignore[union-attr]
         if "candump" in procs:
-            procs["bench"].popen.wait(timeout=10)
+            try:
+                procs["bench"].popen.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                raise RunFailed("the bench node did not stop within 10 s") from None
             time.sleep(0.2)
             procs["candump"].popen.send_signal(signal.SIGINT)
         for pr in procs.values():
@@ -291,10 +294,12 @@ def run_emulation(
         raise
     finally:
         signal.signal(signal.SIGTERM, old_term)
-        _terminate(procs)
-        if ns is not None:
-            ns.delete()
-        io.close(unlink=True)
+        try:
+            _terminate(procs)
+            if ns is not None:
+                ns.delete()
+        finally:
+            io.close(unlink=True)
     wall = time.monotonic() - t_start
     summary = summarize(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall)
     return summary

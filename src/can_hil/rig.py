@@ -34,6 +34,7 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
     X = np.zeros((n + 1, 4))
     U = np.zeros(n)
     late_cmd = 0
+    prev_cmd = 0  # steps that applied an older command than the step's own
     io = RigIO(shm)
     io.write_plant(-1, -dt, 0.0, 0.0, 0.0, 0.0, float(rho[0]))
     with open_bus() as bus:
@@ -49,6 +50,8 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
             kc, u, _ = io.read_command()
             if kc < k - STALE_STEPS:
                 u, late_cmd = 0.0, late_cmd + 1
+            elif kc != k and k > 0:
+                prev_cmd += 1
             uf = rho[k] * u
             accel = float(plant.C1[0] @ x + plant.D1[0] * uf)
             io.write_plant(k, k * dt, accel, float(x[0]), u, uf, float(rho[k]))
@@ -83,6 +86,7 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
             "run_id": run_id,
             "steps": n,
             "stale_commands": late_cmd,
+            "older_command_steps": prev_cmd,
             "timing": clock.stats(),
             "sched_fifo": rt_sched,
             "stopped_early": stopped,

@@ -4,7 +4,9 @@ Signals that do not cross the CAN bus (sensor readings into the sensor ECU,
 the force command out of the actuator ECU, the actuator's measured force
 back to it) live in one POSIX shared-memory block, as a HIL rig's analog
 I/O would.  Each side writes its own channel under a seqlock (odd counter
-while writing) so a reader never sees a torn record.
+while writing) so a reader never sees a torn record.  The seqlock relies on
+x86-64's store ordering (stores are not reordered with other stores, loads
+not with other loads); on a weakly ordered CPU (ARM) it would need barriers.
 
 Channels (float64):
     plant  (written by the rig, every plant step):
@@ -16,6 +18,7 @@ Channels (float64):
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
@@ -27,6 +30,7 @@ CMD_FIELDS = ("seq", "k", "u_cmd", "mode")
 _PLANT = slice(0, len(PLANT_FIELDS))
 _CMD = slice(8, 8 + len(CMD_FIELDS))
 SIZE = 16 * 8
+READ_GIVE_UP_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -79,14 +83,16 @@ class RigIO:
 
     def _read(self, sl: slice, n: int) -> np.ndarray:
         a = self.a
-        for _ in range(1000):
+        end = time.monotonic() + READ_GIVE_UP_S
+        while True:
             s0 = a[sl.start]
             if int(s0) % 2 == 0:
                 v = a[sl.start + 1 : sl.start + 1 + n].copy()
                 if a[sl.start] == s0:
                     return v
-            time.sleep(0)
-        raise RuntimeError("rig I/O: writer stuck inside a write")
+            if time.monotonic() > end:
+                raise RuntimeError(f"rig I/O: writer stuck inside a write for {READ_GIVE_UP_S} s")
+            os.sched_yield()  # a preempted writer: let it finish
 
     def write_plant(
         self,

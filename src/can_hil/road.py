@@ -116,7 +116,9 @@ class ISO8608Road:
         dn = np.diff(edges)
         gd = ISO8608_GD[self.road_class.upper()] * (n / ISO8608_N0) ** -2
         amp = np.sqrt(2 * gd * dn)
-        phi = np.random.default_rng(self.seed).uniform(0, 2 * math.pi, self.n_waves)
+        # own stream: the delay model draws from default_rng(seed) (ISO 8608 = 8608)
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 8608]))
+        phi = rng.uniform(0, 2 * math.pi, self.n_waves)
         return n, amp, phi
 
     def _raw(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

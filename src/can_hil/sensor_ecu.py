@@ -36,6 +36,7 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
     io = attach_rig(shm)
     released: list[int] = []
     late = []
+    off_step = 0
     last_seq: int | None = None
     alive_every = max(1, round(ALIVE_PERIOD_S / h))
     with open_bus() as bus:
@@ -54,6 +55,8 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
             while (p := io.read_plant()).k < i * sps and now() < deadline:
                 time.sleep(0.0001)
             late.append(now() - due)
+            if p.k != i * sps:
+                off_step += 1  # the rig was late or ahead: this is not exactly y(i h)
             y = np.array([p.accel, p.defl])
             if trig.check(y):
                 bus.send(fr.encode_sensor_sample(i, y[0], y[1], e2e_sample.next(), clip=True))
@@ -67,9 +70,9 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
             if stopped:
                 break
             if i % 50 == 0:
-                _report(out, run_id, trig, released, late, stopped)
+                _report(out, run_id, trig, released, late, stopped, off_step)
     io.close()
-    _report(out, run_id, trig, released, late, stopped)
+    _report(out, run_id, trig, released, late, stopped, off_step)
     log("sensor", f"done: {trig.released} of {trig.sampled} samples released")
     return 0
 
@@ -81,6 +84,7 @@ def _report(
     released: list[int],
     late: list[float],
     stopped: bool,
+    off_step: int,
 ) -> None:
     """sensor-<pid>.json, rewritten every second: a killed ECU leaves its counts behind."""
     lat = np.array(late)
@@ -97,6 +101,7 @@ def _report(
                 "max": float(lat.max() * 1e3) if lat.size else None,
             },
             "stopped_early": stopped,
+            "samples_not_at_their_step": off_step,
         },
     )
 

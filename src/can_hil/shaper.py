@@ -1,13 +1,15 @@
 """Bus shaper: a gateway that delivers each released sample after a bounded delay.
 
-Every SensorSample frame is re-emitted as SensorSampleDelivered (data bytes
-verbatim: E2E stays end to end) at sample instant + tau, tau drawn by the
-same BoundedDelay the offline simulator uses, in order.  The sample instant
-is t0 + seq h on the run's time base (default), or the frame's reception
-time (`time_base="rx"`, for saturation benchmarks without a run).  tau is
-drawn from [tau_m + guard, tau_M - guard]: the guard absorbs this process's
-wake-up jitter and the bus latency so the delivered delay stays in bounds.
-Every frame's requested and actual delay is logged.
+Every valid SensorSample frame is re-emitted as SensorSampleDelivered, data
+bytes verbatim (E2E stays end to end), at sample instant + tau, tau drawn by
+the same BoundedDelay the offline simulator uses, in order.  Frames failing
+the DBC or E2E checks, or whose Seq is implausible for the run's clock, are
+dropped and counted.  The sample instant is t0 + seq h on the run's time
+base (default), or the frame's reception time (`time_base="rx"`, for
+saturation benchmarks without a run).  tau is drawn from
+[tau_m + guard, tau_M - guard]: the guard absorbs this process's wake-up
+jitter and the bus latency so the delivered delay stays in bounds.  Every
+frame's requested and actual delay is logged.
 """
 
 from __future__ import annotations
@@ -57,11 +59,20 @@ class Shaper:
         """A frame seen on the bus at time rx (monotonic s)."""
         if msg.arbitration_id != fr.ID_SENSOR_SAMPLE:
             return
-        d = fr.decode(msg, check_e2e=False)  # the actuator checks E2E, end to end
-        if d.error is not None and d.error != fr.ErrorKind.E2E_CRC:
-            self.dropped[d.error.value] = self.dropped.get(d.error.value, 0) + 1
+        # The shaper schedules by the frame's Seq, so it must trust it: a corrupted frame
+        # would otherwise set the in-order reference and hold every later sample back.
+        d = fr.decode(msg)
+        if d.error is not None:
+            self._drop(d.error.value)
             return
-        seq = fr.unwrap_seq(int(d["Seq"]), self.last_seq)
+        if self.time_base == "seq":
+            seq = fr.unwrap_seq(int(d["Seq"]), max(0, round((rx - self.t0) / self.h)))
+            # a sample is sent after it was taken, and well within a second of it
+            if not -self.h <= rx - (self.t0 + seq * self.h) <= 1.0:
+                self._drop("implausible_seq")
+                return
+        else:
+            seq = fr.unwrap_seq(int(d["Seq"]), self.last_seq)
         self.last_seq = seq
         sent = self.t0 + seq * self.h if self.time_base == "seq" else rx
         due, tau = self.delay.schedule(sent)
@@ -69,6 +80,9 @@ class Shaper:
             self.late_on_arrival += 1
             due = rx
         self.queue.append((due, fr.as_delivered(msg), seq, sent, tau))
+
+    def _drop(self, reason: str) -> None:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
 
     def next_due(self) -> float | None:
         return self.queue[0][0] if self.queue else None

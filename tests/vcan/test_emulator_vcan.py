@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -68,7 +69,8 @@ def test_candump_log_decodes_only_released_samples_in_bounds(bump):
     out, s = bump
     assert s["bus_log"] == "candump.log"  # the real can-utils candump recorded it
     text = (out / "candump.log").read_text().splitlines()
-    assert text and all(" vcan0 " in ln or " " in ln for ln in text)
+    line = re.compile(r"^\(\d+\.\d{6}\) vcan0 [0-9A-F]{3}#[0-9A-F]{0,16}$")
+    assert len(text) > 100 and all(line.match(ln) for ln in text), text[:3]
     log = buslog.read(out / "candump.log")
     assert log.errors == {}  # every frame decodes through the DBC
     sensor = [json.loads(p.read_text()) for p in out.glob("sensor-*.json")]
@@ -90,13 +92,13 @@ def test_hil_result_agrees_with_offline(bump):
 
 def test_fault_injection_on_vcan(vcan_channel, tmp_path):
     # restart early: a Python process takes seconds to start inside the guest
-    p, s = run(vcan_channel, tmp_path, "--inject", "bad-frames@2", "--inject",
-               "kill-sensor@3:4")
+    p, s = run(vcan_channel, tmp_path, "--inject", "bad-frames@1.5", "--inject",
+               "kill-sensor@2:2.5")
     a = s["actuator"]
     for kind in ("unknown_id", "wrong_dlc", "e2e_crc", "out_of_range"):
         assert a["rejected"].get(kind, 0) >= 1, a["rejected"]
     ev = [e[1] for e in a["events"]]
-    assert ev[0] == "enter_safe" and "exit_safe" in ev
+    assert ev and ev[0] == "enter_safe" and "exit_safe" in ev, (a["events"], a["rejected"])
     acc = np.load(tmp_path / "actuator.npz")
     assert np.all(acc["u"][acc["mode"] == 1] == 0.0)
     log = buslog.read(tmp_path / "candump.log")

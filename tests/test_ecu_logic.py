@@ -1,0 +1,86 @@
+"""The ECUs' decision logic without processes: the shaper's scheduling and the
+actuator's sample gate, fed crafted frames."""
+
+import can
+import numpy as np
+
+from can_hil import frames as fr
+from can_hil.actuator_ecu import SampleGate
+from can_hil.shaper import Shaper
+
+H = 0.02
+
+
+def sample(seq: int, counter: int, accel: float = 0.5) -> can.Message:
+    return fr.encode_sensor_sample(seq, accel, 1e-3, counter % 16)
+
+
+def test_shaper_delays_in_bounds_and_in_order():
+    sh = Shaper(H, 0.010, 0.050, seed=1, t0=100.0)
+    for i in range(200):
+        sh.offer(sample(i, i), rx=100.0 + i * H + 0.001)
+    out = sh.pop_due(1e9)
+    seqs = [s for _, s, _, _, _ in out]
+    delay = np.array([due - sent for _, _, sent, _, due in out])
+    assert seqs == list(range(200))
+    assert delay.min() >= 0.010 and delay.max() <= 0.050
+    assert np.all(np.diff([due for *_, due in out]) >= 0)
+
+
+def test_shaper_drops_a_corrupted_frame_without_holding_later_ones():
+    sh = Shaper(H, 0.010, 0.050, seed=1, t0=100.0)
+    sh.offer(sample(10, 10), rx=100.0 + 10 * H)
+    bad = bytearray(sample(11, 11).data)
+    bad[6] ^= 0x40  # a bit of Seq flips on the wire: CRC no longer matches
+    sh.offer(can.Message(arbitration_id=fr.ID_SENSOR_SAMPLE, data=bytes(bad),
+                         is_extended_id=False), rx=100.0 + 11 * H)
+    sh.offer(sample(12, 12), rx=100.0 + 12 * H)
+    out = sh.pop_due(1e9)
+    assert [s for _, s, *_ in out] == [10, 12]
+    assert sh.dropped == {"e2e_crc": 1}
+    assert max(due - sent for _, _, sent, _, due in out) <= 0.050
+
+
+def test_shaper_drops_seq_implausible_for_the_clock():
+    sh = Shaper(H, 0.010, 0.050, seed=1, t0=100.0)
+    sh.offer(sample(3000, 0), rx=100.0 + 5 * H)  # valid CRC, but 60 s in the future
+    sh.offer(sample(6, 1), rx=100.0 + 6 * H)
+    assert [s for _, s, *_ in sh.pop_due(1e9)] == [6]
+    assert sh.dropped == {"implausible_seq": 1}
+
+
+def decoded(msg):
+    return fr.decode(msg)
+
+
+def test_gate_forged_counter_jump_costs_no_genuine_frame():
+    g = SampleGate(sps=20)
+    k = 1000
+    assert isinstance(g.check(decoded(sample(40, 0)), k), tuple)
+    assert g.check(decoded(sample(41, 5)), k) == "e2e_counter_wrong_sequence"  # forged
+    r = g.check(decoded(sample(42, 1)), k)  # the genuine next frame
+    assert isinstance(r, tuple) and r[0] == 42 and np.allclose(r[1], [0.5, 1e-3])
+
+
+def test_gate_tolerates_a_lost_frame_and_follows_a_restarted_sender():
+    g = SampleGate(sps=20)
+    k = 5000
+    assert isinstance(g.check(decoded(sample(10, 3)), k), tuple)
+    assert isinstance(g.check(decoded(sample(12, 5)), k), tuple)  # counter 4 lost: OK
+    # the sensor restarts: its counter starts again at 0 -> resync after 3 frames
+    got = [g.check(decoded(sample(100 + i, i)), k) for i in range(5)]
+    assert got[:3] == ["e2e_counter_wrong_sequence"] * 3
+    assert all(isinstance(r, tuple) for r in got[3:])
+
+
+def test_gate_rejects_repeats_future_and_bad_frames():
+    g = SampleGate(sps=20)
+    k = 1000  # sample 50 is the current one
+    assert isinstance(g.check(decoded(sample(40, 0)), k), tuple)
+    assert g.check(decoded(sample(40, 1)), k) == "seq_repeated"
+    assert g.check(decoded(sample(51, 1)), k) == "seq_from_future"
+    m = sample(41, 1)
+    short = can.Message(arbitration_id=fr.ID_SENSOR_SAMPLE_DELIVERED, data=m.data[:5],
+                        is_extended_id=False)
+    assert g.check(decoded(short), k) == "wrong_dlc"
+    assert g.accepted == 1
