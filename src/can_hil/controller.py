@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from .errors import InputError
 from .fault import check_rho_bounds, vertex_weights
@@ -267,6 +266,7 @@ class DiscreteDofc:
 
 def discretize(ctrl: Controller, dt: float) -> DiscreteDofc:
     """Discretize every vertex at step dt (s); dt must divide h."""
+    from scipy.linalg import expm  # here, not at import: ECUs that only load files start faster
     h = ctrl.network.h
     if not (math.isfinite(dt) and dt > 0):
         raise InputError(f"controller step must be > 0 s, got {dt}")

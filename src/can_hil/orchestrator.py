@@ -60,6 +60,7 @@ class Proc:
     log_path: Path
     ready: threading.Event = field(default_factory=threading.Event)
     expected_exit: bool = False
+    restarted: bool = False  # a replacement started mid-run: may still be joining at the end
 
     def tail(self, n: int = 6) -> str:
         try:
@@ -253,7 +254,7 @@ def run_emulation(
                 killed = True
                 say(f"can-hil run: injected fault: killed the sensor ECU at {scene:.2f} s")
             if restart_at is not None and killed and not restarted and scene >= restart_at:
-                start("sensor")
+                start("sensor").restarted = True
                 restarted = True
                 say(f"can-hil run: restarted the sensor ECU at {scene:.2f} s")
             _check_alive(procs, t < end - 0.05)
@@ -278,6 +279,12 @@ def run_emulation(
             if not pr.ready.is_set():  # e.g. a restarted ECU still starting: not needed now
                 pr.expected_exit = True
                 pr.popen.terminate()
+            elif pr.restarted:  # it may have missed the STOP while joining: a short grace
+                try:
+                    pr.popen.wait(timeout=3)
+                except subprocess.TimeoutExpired:
+                    pr.expected_exit = True
+                    pr.popen.terminate()
             try:
                 pr.popen.wait(timeout=10)
             except subprocess.TimeoutExpired:
