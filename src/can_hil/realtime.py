@@ -11,10 +11,13 @@ import time
 
 import numpy as np
 
-RT_PRIORITY = 50
+# The shaper's deadlines are the tightest (a late send is a delay out of bounds), so it
+# preempts the rest.  The rig and the two ECUs share the rig I/O seqlock: one priority
+# for the three, so on one CPU none preempts another inside a write (no inversion).
+RT_PRIORITY = {"shaper": 70, "rig": 50, "sensor": 50, "actuator": 50}
 
 
-def try_realtime(role: str, priority: int = RT_PRIORITY) -> bool:
+def try_realtime(role: str, priority: int | None = None) -> bool:
     """SCHED_FIFO for this process when permitted (root) and allowed by CAN_HIL_RT:
     "1" (default) every node, "0" none, or a comma-separated list of roles.
 
@@ -23,7 +26,8 @@ def try_realtime(role: str, priority: int = RT_PRIORITY) -> bool:
     if allowed == "0" or (allowed != "1" and role not in allowed.split(",")):
         return False
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        prio = RT_PRIORITY.get(role, 50) if priority is None else priority
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
         return True
     except (PermissionError, OSError, AttributeError):
         return False

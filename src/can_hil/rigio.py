@@ -18,7 +18,6 @@ Channels (float64):
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
@@ -92,7 +91,9 @@ class RigIO:
                     return v
             if time.monotonic() > end:
                 raise RuntimeError(f"rig I/O: writer stuck inside a write for {READ_GIVE_UP_S} s")
-            os.sched_yield()  # a preempted writer: let it finish
+            # a preempted writer: really sleep, so it can finish even if it runs at a
+            # lower SCHED_FIFO priority than we do (sched_yield would not let it)
+            time.sleep(50e-6)
 
     def write_plant(
         self,
