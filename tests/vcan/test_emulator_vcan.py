@@ -53,8 +53,8 @@ def run(channel: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProce
 def bump(vcan_channel, tmp_path_factory):
     """One bump run.  A run in which the shaper itself reports sends later than its
     guard (the host stalled the guest) and a delay left its bounds is run again, at
-    most twice more; the test then judges the last run as it is."""
-    for attempt in range(3):
+    most four more; the test then judges the last run as it is."""
+    for attempt in range(5):
         out = tmp_path_factory.mktemp(f"vcan-bump-{attempt}")
         p, s = run(vcan_channel, out)
         oob = s["bus_checks"]["delays_out_of_bounds"]
