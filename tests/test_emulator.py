@@ -116,6 +116,7 @@ def test_dump_and_busload_decode_the_log(bump_run):
     p = run_cli("busload", str(out / "bus.log"), "--json")
     d = json.loads(p.stdout)
     assert d["released_samples"] == s["transmitted"]
+    assert d["share_of_samples_released"] == pytest.approx(s["transmitted"] / 500)
     assert 0 < d["total_bus_load_percent"] < 10
     assert d["frames_per_s"]["SensorAlive"] == pytest.approx(10, rel=0.1)
 

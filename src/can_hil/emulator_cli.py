@@ -117,9 +117,9 @@ def cmd_busload(a: argparse.Namespace) -> int:
     log = buslog.read(p)
     d = buslog.busload(log, a.bitrate)
     rel = len(log.released)
-    sampled = None
-    if log.t0 is not None and log.frames:
-        sampled = max(0, int((log.frames[-1][0] - log.t0) / a.h))
+    # the sensor's heartbeats carry the index of the latest sampling instant
+    cur = [int(dd["CurrentSeq"]) for _, _, dd in log.frames if dd.ok and dd.name == "SensorAlive"]
+    sampled = max(cur) + 1 if cur else None
     d["released_samples"] = rel
     d["share_of_samples_released"] = rel / sampled if sampled else None
     if a.json:
@@ -134,7 +134,7 @@ def cmd_busload(a: argparse.Namespace) -> int:
     print(f"  total bus load {d.get('total_bus_load_percent', 0):.3f} %")
     if d["share_of_samples_released"] is not None:
         print(
-            f"  samples released: {rel} of about {sampled} "
+            f"  samples released: {rel} of {sampled} (latest heartbeat CurrentSeq + 1) "
             f"({100 * d['share_of_samples_released']:.1f} %)"
         )
     return 0

@@ -71,6 +71,12 @@ def run_sensor(sc: Scenario, ctrl: Controller, shm: str, out: Path) -> int:
                 break
             if i % 50 == 0:
                 _report(out, run_id, trig, released, late, stopped, off_step)
+        if trig.sampled:  # a last heartbeat: the bus log then tells how many were sampled
+            bus.send(
+                fr.encode_sensor_alive(
+                    e2e_alive.next(), i, last_seq, len(released), fr.SensorState.STOPPING
+                )
+            )
     io.close()
     _report(out, run_id, trig, released, late, stopped, off_step)
     log("sensor", f"done: {trig.released} of {trig.sampled} samples released")
