@@ -709,6 +709,13 @@ def analyze(
     stable = {k: bool(max(z.real for z in e) < 0) for k, e in eigs.items()}
     name = controller.name
     solves: list[SolveInfo] = []
+
+    def infeasible(msg: str, solve: SolveInfo | None, n_solves: int) -> AnalysisResult:
+        return AnalysisResult(
+            name, "infeasible", False, None, gamma_claim, eps, None, t1.omega_mode, pts,
+            {}, {}, None, eigs, stable, solve, msg, n_solves,
+        )  # fmt: skip
+
     # A constant delay tau_m with every sample sent (e = 0) is admissible for
     # Theorem 1, so its stability is necessary and its H-infinity norm is a
     # lower bound on any certified gamma: skip the SDPs when it is unstable.
@@ -721,24 +728,7 @@ def analyze(
                 f"admissible constant delay tau_m = {net.tau_m} s is unstable "
                 f"(max Re {hn['max_real_part']:.4g} 1/s)"
             )
-            return AnalysisResult(
-                name,
-                "infeasible",
-                False,
-                None,
-                gamma_claim,
-                eps,
-                None,
-                t1.omega_mode,
-                pts,
-                {},
-                {},
-                None,
-                eigs,
-                stable,
-                None,
-                msg,
-            )
+            return infeasible(msg, None, 0)
         g_lo = max(g_lo, hn["hinf"])
     say(f"  lower bound: H-infinity norm with constant delay tau_m: {g_lo:.6g} {GAMMA_UNIT_TXT}")
 
@@ -817,25 +807,7 @@ def analyze(
             f"<= 1e6 (h = {net.h} s, tau in [{net.tau_m}, {net.tau_M}] s, eps = {eps}, "
             f"Omega {t1.omega_mode})"
         )
-        return AnalysisResult(
-            name,
-            "infeasible",
-            False,
-            None,
-            gamma_claim,
-            eps,
-            None,
-            t1.omega_mode,
-            pts,
-            {},
-            {},
-            None,
-            eigs,
-            stable,
-            total,
-            msg,
-            len(solves),
-        )
+        return infeasible(msg, total, len(solves))
     info = best["info"]
     status = _status_word(info.status)
     certified = status == "optimal" and best["ok"]
