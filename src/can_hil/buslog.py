@@ -15,6 +15,7 @@ import numpy as np
 
 from . import frames as fr
 from .node import LEAD_S
+from .stallmon import explain
 
 # bits of a classic CAN data frame with an 11-bit ID and 8 data bytes, before stuffing
 BITS_PER_FRAME = 111
@@ -57,12 +58,17 @@ def read(path: str | Path) -> BusLog:
     return log
 
 
-def delivery_check(log: BusLog, h: float, tau_m: float, tau_M: float) -> dict:
+def delivery_check(
+    log: BusLog, h: float, tau_m: float, tau_M: float, stalls: dict | None = None
+) -> dict:
     """Lost / duplicated / reordered deliveries and delays (s) against [tau_m, tau_M].
 
     A delivered frame is genuine when its bytes equal a released frame's (the shaper
     copies them verbatim); a byte-identical second copy counts as duplicated, and
-    delivered frames matching no released one are counted as foreign (injected)."""
+    delivered frames matching no released one are counted as foreign (injected).
+    With the stall monitor's record (stallmon.load), deliveries later than tau_M are
+    split into those its measured stalls account for and the rest (stallmon.explain);
+    an early delivery is never explained."""
     rel = [s for _, s, _ in log.released]
     payloads = {(s, d) for _, s, d in log.released}
     genuine, seen, dup, foreign = [], set(), 0, 0
@@ -95,10 +101,23 @@ def delivery_check(log: BusLog, h: float, tau_m: float, tau_M: float) -> dict:
                 "delay_max_s": float(delay.max()),
                 "delay_median_s": float(np.median(delay)),
                 "delays_out_of_bounds": int(np.sum((delay < tau_m) | (delay > tau_M))),
+                "delays_below_min": int(np.sum(delay < tau_m)),
                 "tau_m_s": tau_m,
                 "tau_M_s": tau_M,
             }
         )
+        if stalls is not None:
+            sample_t = log.t0 + seq * h
+            ok = explain(sample_t, ts, tau_M, np.asarray(stalls["stalls"]), stalls["period_s"])
+            out["delays_late_during_stalls"] = int(ok.sum())
+            out["delays_out_of_bounds_unexplained"] = out["delays_out_of_bounds"] - int(ok.sum())
+            out["host_stalls"] = {
+                "count": stalls["count"],
+                "total_s": stalls["total_s"],
+                "max_s": stalls["max_s"],
+                "resolution_s": stalls["period_s"],
+                "source": stalls.get("source", "stall monitor"),
+            }
     return out
 
 

@@ -267,6 +267,7 @@ class DiscreteDofc:
 def discretize(ctrl: Controller, dt: float) -> DiscreteDofc:
     """Discretize every vertex at step dt (s); dt must divide h."""
     from scipy.linalg import expm  # here, not at import: ECUs that only load files start faster
+
     h = ctrl.network.h
     if not (math.isfinite(dt) and dt > 0):
         raise InputError(f"controller step must be > 0 s, got {dt}")

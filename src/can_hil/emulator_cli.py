@@ -59,6 +59,10 @@ def cmd_ecu(a: argparse.Namespace) -> int:
         from .bench import run_bench
 
         return run_bench(Path(a.log), a.run_id)
+    if a.role == "stallmon":
+        from .stallmon import PERIOD_S, run_stallmon
+
+        return run_stallmon(out or Path("."), PERIOD_S if a.period is None else a.period)
     if a.role == "inject":
         from .inject import run_inject
 
@@ -197,6 +201,14 @@ def add_emulator_parsers(sub) -> None:
     r = roles.add_parser("bench", help="record the bus and send RunControl (stdin: start/stop)")
     r.add_argument("--log", default="bus.log")
     r.add_argument("--run-id", type=int, default=1)
+    r.set_defaults(func=cmd_ecu)
+    r = roles.add_parser(
+        "stallmon", help="record this machine's scheduling stalls until SIGTERM (stalls.json)"
+    )
+    r.add_argument(
+        "--period", type=float, help="loop period (s; default CAN_HIL_STALLMON_PERIOD_S or 0.002)"
+    )
+    r.add_argument("--out", default=".")
     r.set_defaults(func=cmd_ecu)
     r = roles.add_parser("inject", help="send malformed frames at scene time --at")
     r.add_argument("--at", type=float, required=True)

@@ -77,23 +77,27 @@ def run_inject(at: float) -> int:
         sleep_until(t0 + at)
         while bus.recv(timeout=0) is not None:  # drop the backlog: build on fresh frames only
             pass
-        sent = 0
+        # every bad frame is built from (the repeat is a copy of) the newest genuine
+        # delivered frame seen so far: one is enough, so a quiet trigger cannot starve it
+        newest: tuple[float, can.Message] | None = None
         give_up = time.monotonic() + 10
-        # one bad frame right after each genuine delivered frame, so each is built from
-        # (and, for the repeat, is a copy of) the newest genuine frame
+        sent = 0
         while sent < len(KINDS):
-            if time.monotonic() > give_up:
-                log("inject", "no genuine delivered frames to build on: stopped")
-                return 1
-            msg = bus.recv(timeout=0.05)
-            if msg is None or msg.arbitration_id != fr.ID_SENSOR_SAMPLE_DELIVERED:
+            msg = bus.recv(timeout=0.03 if newest is None else 0)
+            if msg is not None:
+                if msg.arbitration_id == fr.ID_SENSOR_SAMPLE_DELIVERED and fr.decode(msg).ok:
+                    newest = (time.monotonic(), msg)
                 continue
-            if not fr.decode(msg).ok:
+            if newest is None:
+                if time.monotonic() > give_up:
+                    log("inject", "no genuine delivered frame within 10 s to build on: stopped")
+                    return 1
                 continue
-            kind, frame = bad_frames(msg)[sent]
-            if kind == "e2e_counter_wrong_sequence":
-                time.sleep(0.04)
+            kind, frame = bad_frames(newest[1])[sent]
+            if kind == "e2e_counter_wrong_sequence":  # its sampling instant must have passed
+                sleep_until(newest[0] + 0.04)
             bus.send(frame)
             sent += 1
             log("inject", f"sent {kind} at scene {time.monotonic() - t0:.3f} s")
+            sleep_until(time.monotonic() + 0.03)
     return 0

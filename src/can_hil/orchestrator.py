@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import buslog
+from . import buslog, stallmon
 from .bus import BusConfigError, default_bus_config
 from .controller import Controller
 from .errors import InputError
@@ -45,6 +45,7 @@ NAMES = {
     "sensor": "sensor ECU",
     "inject": "fault injector",
     "candump": "candump recorder",
+    "stallmon": "stall monitor",
 }
 READY_TIMEOUT_S = 60.0
 
@@ -104,6 +105,8 @@ def _ecu_cmd(role: str, a: dict) -> list[str]:
     if a.get("fault") is not None:
         sc += ["--fault", a["fault"]]
     out = ["--out", str(a["out"])]
+    if role == "stallmon":
+        return base + out
     if role == "bench":
         return base + ["--log", str(a["out"] / "bus.log"), "--run-id", str(a["run_id"])]
     if role == "rig":
@@ -158,7 +161,7 @@ def run_emulation(
     kill_at, restart_at, bad_at = _parse_inject(inject or [], sc.duration_s)
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
-    stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json"]
+    stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json", stallmon.FILE]
     for name in stale + [p.name for p in out.glob("sensor-*")]:
         (out / name).unlink(missing_ok=True)
     run_id = secrets.randbelow(65536)
@@ -233,6 +236,8 @@ def run_emulation(
             procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
             procs["candump"].expected_exit = True
             procs["candump"].ready.set()
+        if stallmon.enabled():  # first in, last out: it witnesses the whole run
+            start("stallmon")
         for role in ROLES:
             start(role)
         if bad_at is not None:
@@ -275,6 +280,8 @@ def run_emulation(
                 raise RunFailed("the bench node did not stop within 10 s") from None
             time.sleep(0.2)
             procs["candump"].popen.send_signal(signal.SIGINT)
+        if "stallmon" in procs:
+            procs["stallmon"].popen.send_signal(signal.SIGTERM)
         for pr in procs.values():
             if not pr.ready.is_set():  # e.g. a restarted ECU still starting: not needed now
                 pr.expected_exit = True
@@ -437,7 +444,10 @@ def summarize(
     src = out / "candump.log" if (out / "candump.log").exists() else out / "bus.log"
     log = buslog.read(src)
     h, tau_m, tau_M = network_bounds(sc, ctrl)
-    checks = buslog.delivery_check(log, h, tau_m, tau_M)
+    stalls = stallmon.load(out)
+    if stalls is None and log.t0 is not None and (out / "shaper_delays.csv").exists():
+        stalls = stallmon.from_shaper_log(out / "shaper_delays.csv", log.t0)
+    checks = buslog.delivery_check(log, h, tau_m, tau_M, stalls)
     d = {"controller": ctrl.name}
     d.update(
         metrics_summary(
@@ -503,6 +513,14 @@ def format_run(d: dict) -> str:
             f"  delivered delay            {c['delay_min_s'] * 1e3:.2f} .. "
             f"{c['delay_max_s'] * 1e3:.2f} ms (bounds {c['tau_m_s'] * 1e3:.0f} .. "
             f"{c['tau_M_s'] * 1e3:.0f} ms), {c['delays_out_of_bounds']} out of bounds"
+        )
+    if "host_stalls" in c:
+        hs = c["host_stalls"]
+        lines.append(
+            f"  host stalls ({hs['source']}) {hs['count']} over 1 ms, {hs['total_s'] * 1e3:.1f} ms "
+            f"in all, longest {hs['max_s'] * 1e3:.1f} ms; late deliveries during stalls "
+            f"{c['delays_late_during_stalls']}, unexplained out of bounds "
+            f"{c['delays_out_of_bounds_unexplained']}"
         )
     a = d.get("actuator", {})
     if a:

@@ -12,9 +12,10 @@ import time
 import numpy as np
 
 # The shaper's deadlines are the tightest (a late send is a delay out of bounds), so it
-# preempts the rest.  The rig and the two ECUs share the rig I/O seqlock: one priority
-# for the three, so on one CPU none preempts another inside a write (no inversion).
-RT_PRIORITY = {"shaper": 70, "rig": 50, "sensor": 50, "actuator": 50}
+# preempts the rest; the stall monitor, the witness of the shaper's stalls, is above it.
+# The rig and the two ECUs share the rig I/O seqlock: one priority for the three, so on
+# one CPU none preempts another inside a write (no inversion).
+RT_PRIORITY = {"stallmon": 80, "shaper": 70, "rig": 50, "sensor": 50, "actuator": 50}
 
 
 def try_realtime(role: str, priority: int | None = None) -> bool:
