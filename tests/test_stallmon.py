@@ -16,15 +16,21 @@ from can_hil.node import LEAD_S
 from can_hil.stallmon import explain, stall_time
 
 
-def test_monitor_records_a_sigstop_stall(tmp_path):
+def start_monitor(out) -> subprocess.Popen:
+    """`can-hil ecu stallmon` in its own process group, once it is ready."""
     p = subprocess.Popen(
-        [sys.executable, "-m", "can_hil.cli", "ecu", "stallmon", "--out", str(tmp_path)],
+        [sys.executable, "-m", "can_hil.cli", "ecu", "stallmon", "--out", str(out)],
         stdout=subprocess.PIPE,
         text=True,
         env={**os.environ, "CAN_HIL_RT": "0"},
         start_new_session=True,
     )
     assert p.stdout.readline().strip() == "READY stallmon"
+    return p
+
+
+def test_monitor_records_a_sigstop_stall(tmp_path):
+    p = start_monitor(tmp_path)
     time.sleep(0.3)
     t_stop = time.time()
     os.killpg(p.pid, signal.SIGSTOP)  # the machine "stalls" the monitors for 0.2 s
@@ -146,14 +152,7 @@ def test_shaper_record_explains_its_late_sends_not_its_bad_schedules(tmp_path):
 
 def test_one_cpu_stalled_is_seen(tmp_path):
     """Stop only the monitor pinned to the first CPU: its stall is in the union."""
-    p = subprocess.Popen(
-        [sys.executable, "-m", "can_hil.cli", "ecu", "stallmon", "--out", str(tmp_path)],
-        stdout=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "CAN_HIL_RT": "0"},
-        start_new_session=True,
-    )
-    assert p.stdout.readline().strip() == "READY stallmon"
+    p = start_monitor(tmp_path)
     time.sleep(0.2)
     kids = [int(x) for x in open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()]
     first = min(os.sched_getaffinity(0))
