@@ -280,9 +280,10 @@ def run_emulation(
                 raise RunFailed("the bench node did not stop within 10 s") from None
             time.sleep(0.2)
             procs["candump"].popen.send_signal(signal.SIGINT)
-        if "stallmon" in procs:
-            procs["stallmon"].popen.send_signal(signal.SIGTERM)
-        for pr in procs.values():
+        # the stall monitor goes last: it witnesses every other process to its end
+        for pr in sorted(procs.values(), key=lambda p: p.role == "stallmon"):
+            if pr.role == "stallmon":
+                pr.popen.send_signal(signal.SIGTERM)
             if not pr.ready.is_set():  # e.g. a restarted ECU still starting: not needed now
                 pr.expected_exit = True
                 pr.popen.terminate()
