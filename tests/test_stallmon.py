@@ -167,3 +167,16 @@ def test_one_cpu_stalled_is_seen(tmp_path):
     d = json.loads((tmp_path / "stalls.json").read_text())
     assert d["per_cpu"][str(first)]["max_s"] > 0.13
     assert 0.13 < d["max_s"] < 0.2
+
+
+def test_run_refuses_a_bad_monitor_period(tmp_path):
+    for bad in ("abc", "0", "-1"):
+        p = subprocess.run(
+            [sys.executable, "-m", "can_hil.cli", "run", "--out", str(tmp_path)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env={**os.environ, "CAN_HIL_STALLMON_PERIOD_S": bad},
+        )
+        assert p.returncode == 2 and "CAN_HIL_STALLMON_PERIOD_S" in p.stderr, p.stderr
+        assert "Traceback" not in p.stderr and not (tmp_path / "summary.json").exists()

@@ -60,9 +60,9 @@ def cmd_ecu(a: argparse.Namespace) -> int:
 
         return run_bench(Path(a.log), a.run_id)
     if a.role == "stallmon":
-        from .stallmon import PERIOD_S, run_stallmon
+        from .stallmon import run_stallmon
 
-        return run_stallmon(out or Path("."), PERIOD_S if a.period is None else a.period)
+        return run_stallmon(out or Path("."), a.period)
     if a.role == "inject":
         from .inject import run_inject
 

@@ -159,6 +159,8 @@ def run_emulation(
             "type vcan; ip link set up vcan0)"
         )
     kill_at, restart_at, bad_at = _parse_inject(inject or [], sc.duration_s)
+    if stallmon.enabled():
+        stallmon.default_period()  # a bad CAN_HIL_STALLMON_PERIOD_S is refused here
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json", stallmon.FILE]

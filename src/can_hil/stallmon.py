@@ -1,11 +1,11 @@
 """Stall monitor: an independent witness of when this machine could not run the rig on time.
 
 A real-time loop can be late for two reasons: its own code (a bug, a slow
-step) or the machine (another load, a hypervisor or, in the UML guest of the
-vcan tier, the host descheduling the whole guest).  Only the first is ours
-to fix.  This process runs at the run's highest SCHED_FIFO priority, above
-the shaper, sleeps a fixed period in a loop and records every wake-up later
-than threshold, as rt-tests' cyclictest does, but with the wall-clock interval
+step) or the machine (another load, a hypervisor holding a virtual CPU).  Only the
+first is ours to fix.  One monitor process per CPU, pinned to it at the run's
+highest SCHED_FIFO priority (above the shaper), sleeps a fixed period in a
+loop and records every wake-up later than threshold, as rt-tests'
+cyclictest does, but with the wall-clock interval
 of each stall, so a late bus frame in the candump log can be matched to
 the stall that made it late (`explain`).  A frame late by more than the
 stalls that held it back is the shaper's fault and stays unexplained.
@@ -13,7 +13,9 @@ stalls that held it back is the shaper's fault and stays unexplained.
 Measured interval: the monitor was due at `target` and ran at `woke`; no task
 at its priority or lower could run in [target, woke].  A stall of length L is
 seen as at least L - period (the first target after it began), so `explain`
-allows one period of slack.
+allows one period of slack.  Where no monitor can see the stalls (the UML
+guest of the vcan tier), `from_shaper_log` makes the shaper's own timing
+record the witness instead.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from .errors import InputError
 from .node import log, ready, write_json
 from .realtime import try_realtime
 
-PERIOD_S = float(os.environ.get("CAN_HIL_STALLMON_PERIOD_S", "0.002"))
+PERIOD_S = 0.002  # s, default loop period (CAN_HIL_STALLMON_PERIOD_S overrides)
 THRESHOLD_S = 0.001  # lateness (s) recorded as a stall
 FILE = "stalls.json"
 
@@ -82,7 +84,19 @@ def merge(intervals: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def run_stallmon(out: Path, period: float = PERIOD_S, threshold: float = THRESHOLD_S) -> int:
+def default_period() -> float:
+    """CAN_HIL_STALLMON_PERIOD_S (s), else PERIOD_S."""
+    v = os.environ.get("CAN_HIL_STALLMON_PERIOD_S", "").strip()
+    try:
+        p = float(v) if v else PERIOD_S
+    except ValueError:
+        p = float("nan")
+    if not p > 0:
+        raise InputError(f"CAN_HIL_STALLMON_PERIOD_S must be seconds > 0, not {v!r}")
+    return p
+
+
+def run_stallmon(out: Path, period: float | None = None, threshold: float = THRESHOLD_S) -> int:
     """One monitor process pinned to each CPU this process may use (a hypervisor
     stalls one virtual CPU at a time, which a monitor on another does not see), until
     SIGTERM or SIGINT; then out/stalls.json.
@@ -90,6 +104,7 @@ def run_stallmon(out: Path, period: float = PERIOD_S, threshold: float = THRESHO
     stalls.json: period_s, threshold_s, loops, sched_fifo, cpus, per_cpu counts and
     stalls = [[start, end], ...], the union over the CPUs, in wall-clock seconds
     (the candump time base): some CPU could not run its monitor in each."""
+    period = default_period() if period is None else period
     if not period > 0 or not threshold > 0:
         raise InputError(
             f"stall monitor period and threshold must be > 0 s, not {period}, {threshold}"
