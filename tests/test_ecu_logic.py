@@ -32,8 +32,10 @@ def test_shaper_drops_a_corrupted_frame_without_holding_later_ones():
     sh.offer(sample(10, 10), rx=100.0 + 10 * H)
     bad = bytearray(sample(11, 11).data)
     bad[6] ^= 0x40  # a bit of Seq flips on the wire: CRC no longer matches
-    sh.offer(can.Message(arbitration_id=fr.ID_SENSOR_SAMPLE, data=bytes(bad),
-                         is_extended_id=False), rx=100.0 + 11 * H)
+    sh.offer(
+        can.Message(arbitration_id=fr.ID_SENSOR_SAMPLE, data=bytes(bad), is_extended_id=False),
+        rx=100.0 + 11 * H,
+    )
     sh.offer(sample(12, 12), rx=100.0 + 12 * H)
     out = sh.pop_due(1e9)
     assert [s for _, s, *_ in out] == [10, 12]
@@ -80,7 +82,31 @@ def test_gate_rejects_repeats_future_and_bad_frames():
     assert g.check(decoded(sample(40, 1)), k) == "seq_repeated"
     assert g.check(decoded(sample(51, 1)), k) == "seq_from_future"
     m = sample(41, 1)
-    short = can.Message(arbitration_id=fr.ID_SENSOR_SAMPLE_DELIVERED, data=m.data[:5],
-                        is_extended_id=False)
+    short = can.Message(
+        arbitration_id=fr.ID_SENSOR_SAMPLE_DELIVERED, data=m.data[:5], is_extended_id=False
+    )
     assert g.check(decoded(short), k) == "wrong_dlc"
     assert g.accepted == 1
+
+
+def test_clock_conversion_survives_a_stall_between_the_reads(monkeypatch):
+    """A process held between its wall and monotonic reads must not shift the run's t0."""
+    import time as _time
+
+    import can
+
+    from can_hil import node
+
+    true_offset = 1_000_000.0
+    mono = iter([10.000, 10.100])  # the first bracket: held 30 ms before the 2nd wall read
+    wall = iter(
+        [true_offset + 9.999, true_offset + 10.030, true_offset + 10.10001, true_offset + 10.10002]
+    )
+    monkeypatch.setattr(_time, "monotonic", lambda: next(mono))
+    monkeypatch.setattr(_time, "time", lambda: next(wall))
+    off, now_wall = node.wall_minus_monotonic()
+    assert abs(off - true_offset) < 2e-5 and now_wall == true_offset + 10.10002
+    mono = iter([20.0])
+    wall = iter([true_offset + 20.0, true_offset + 20.00001])
+    msg = can.Message(timestamp=true_offset + 19.99)  # kernel receive time, 10 ms ago
+    assert abs(node.rx_monotonic(msg) - 19.99) < 2e-5

@@ -48,11 +48,30 @@ def rx_monotonic(msg: can.Message) -> float:
     socketcan and udp_multicast) so every node dates the same frame alike,
     whatever its own wake-up latency; falls back to now() if it is implausible.
     """
-    mono, wall = time.monotonic(), time.time()
+    offset, wall = wall_minus_monotonic()
     ts = msg.timestamp
     if ts and 0.0 <= wall - ts < 1.0:
-        return mono - (wall - ts)
-    return mono
+        return ts - offset
+    return wall - offset
+
+
+def wall_minus_monotonic(tries: int = 8) -> tuple[float, float]:
+    """(CLOCK_REALTIME - CLOCK_MONOTONIC, wall time now), both s.
+
+    The two clocks cannot be read at once: a process descheduled between the
+    reads (tens of ms in a busy guest) would shift every time it converts by
+    as much.  So the monotonic read is bracketed by two wall reads and the
+    tightest of a few brackets is kept."""
+    best = (float("inf"), 0.0, 0.0)
+    for _ in range(tries):
+        w1 = time.time()
+        m = time.monotonic()
+        w2 = time.time()
+        if w2 - w1 < best[0]:
+            best = (w2 - w1, 0.5 * (w1 + w2) - m, w2)
+        if w2 - w1 < 50e-6:
+            break
+    return best[1], best[2]
 
 
 def wait_for_start(bus: can.BusABC, timeout: float = START_TIMEOUT_S) -> tuple[float, int]:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .node import log, ready, write_json
+from .node import log, ready, wall_minus_monotonic, write_json
 from .realtime import try_realtime
 
 PERIOD_S = 0.002  # s, default loop period (CAN_HIL_STALLMON_PERIOD_S overrides)
@@ -52,7 +52,7 @@ class _Stop:
 
 def _loop(period: float, threshold: float) -> dict:
     """One CPU's monitor loop, until SIGTERM or SIGINT."""
-    offset = time.time() - time.monotonic()
+    offset, _ = wall_minus_monotonic()
     stalls: list[tuple[float, float]] = []
     loops = 0
     target = time.monotonic() + period
