@@ -116,15 +116,19 @@ def run_shaper(
         rows: list[tuple[int, float, float, float, float]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False
+
+        def take(msg: can.Message) -> bool:
+            """Offer a received frame to the shaper; True for RunControl STOP or ABORT."""
+            if msg.arbitration_id == fr.ID_RUN_CONTROL:
+                return run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT)
+            sh.offer(msg, rx_monotonic(msg))
+            return False
+
         while True:
             # 1. take in everything that has arrived (never starve reception under load)
             while (msg := bus.recv(timeout=0)) is not None:
-                rx = rx_monotonic(msg)
-                if msg.arbitration_id == fr.ID_RUN_CONTROL:
-                    if run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT):
-                        stopping, end = True, now()
-                    continue
-                sh.offer(msg, rx)
+                if take(msg):
+                    stopping, end = True, now()
             # 2. deliver what is due
             t = now()
             for m, seq, sent, tau, d_ in sh.pop_due(t + SEND_AHEAD_S):
@@ -137,13 +141,8 @@ def run_shaper(
             due = sh.next_due()
             timeout = 0.05 if due is None else max(0.0, due - now() - SEND_AHEAD_S)
             msg = bus.recv(timeout=timeout)
-            if msg is not None:
-                rx = rx_monotonic(msg)
-                if msg.arbitration_id == fr.ID_RUN_CONTROL:
-                    if run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT):
-                        stopping, end = True, now()
-                    continue
-                sh.offer(msg, rx)
+            if msg is not None and take(msg):
+                stopping, end = True, now()
     if out is not None:
         with open(out / "shaper_delays.csv", "w", newline="") as f:
             wr = csv.writer(f)
