@@ -48,11 +48,25 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("controller", metavar="CONTROLLER", help="controller file path, or 'paper'")
     p.add_argument(
         "--method",
-        choices=("wirtinger", "jensen", "theorem1"),
+        choices=("wirtinger", "jensen", "theorem1", "sampled"),
         default="wirtinger",
         help="wirtinger (default: Wirtinger + reciprocally convex bound, over the rho range), "
-        "jensen (the paper's Theorem 1 blocks, same rho treatment) or theorem1 (the original "
-        "cvxpy analysis at --rho points)",
+        "jensen (the paper's Theorem 1 blocks, same rho treatment), theorem1 (the original "
+        "cvxpy analysis at --rho points) or sampled (the loop as it runs: fixed step, "
+        "sampling, in-order step delays and the trigger's two branches; design/sampled.py)",
+    )
+    p.add_argument(
+        "--dt",
+        type=float,
+        default=0.001,
+        help="sampled: the loop's fixed step, s (default 0.001, the simulator's and ECUs'); "
+        "must divide h, tau_m and tau_M",
+    )
+    p.add_argument(
+        "--dense",
+        type=int,
+        default=41,
+        help="sampled: rho values of the dense check between the grid points (default 41)",
     )
     p.add_argument(
         "--rho-grid",
@@ -100,6 +114,8 @@ def run(a: argparse.Namespace) -> int:
     assert ctrl is not None
     if a.eps is not None and not (math.isfinite(a.eps) and a.eps >= 0):
         raise InputError(f"--eps must be >= 0, got {a.eps}")
+    if a.method == "sampled":
+        return _run_sampled(a, ctrl)
     if a.method != "theorem1":
         return _run_certify(a, ctrl)
     pts = None
@@ -238,4 +254,68 @@ def _run_certify(a: argparse.Namespace, ctrl: Any) -> int:
             f"[{ctrl.network.tau_m * 1e3:g}, {ctrl.network.tau_M * 1e3:g}] ms)"
         )
         print("\n".join(describe_certificate(r)))
+    return 0 if r.certified else 1
+
+
+def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
+    from can_hil.design.sampled import certify_sampled
+
+    say = (lambda m: None) if a.quiet else err
+    if a.rho_grid < 2:
+        raise InputError(f"--rho-grid must be >= 2 (both vertices), got {a.rho_grid}")
+    if not (math.isfinite(a.dt) and 0 < a.dt <= ctrl.network.h):
+        raise InputError(f"--dt must be in (0, h = {ctrl.network.h:g}] s, got {a.dt}")
+    if a.dense < 0:
+        raise InputError(f"--dense must be >= 0, got {a.dense}")
+    for name, v in (
+        ("h", ctrl.network.h),
+        ("tau_m", ctrl.network.tau_m),
+        ("tau_M", ctrl.network.tau_M),
+    ):
+        if abs(round(v / a.dt) * a.dt - v) > 1e-9 * max(v, 1e-12) + 1e-12:
+            raise InputError(f"--dt {a.dt:g} s does not divide {name} = {v:g} s")
+    say(
+        f"analyze {ctrl.name!r}: sampled certificate at step {a.dt * 1e3:g} ms over rho in "
+        f"{list(ctrl.rho_bounds)} (grid {a.rho_grid} + dense check {a.dense})"
+    )
+    r = certify_sampled(ctrl, rho_grid=a.rho_grid, eps=a.eps, dense=a.dense, dt=a.dt, progress=say)
+    if a.json:
+        d = r.to_dict()
+        d["gamma_file"] = ctrl.gamma
+        d["gamma_source"] = ctrl.gamma_source
+        print(jsonsafe.dumps(d, default=float))
+        return 0 if r.certified else 1
+    gam = "none" if r.gamma is None else f"{r.gamma:.4f} {GAMMA_UNIT}"
+    net = ctrl.network
+    print(
+        "\n".join(
+            [
+                f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
+                f"{list(ctrl.rho_bounds)}, h = {net.h * 1e3:g} ms, tau in "
+                f"[{net.tau_m * 1e3:g}, {net.tau_M * 1e3:g}] ms)",
+                f"method:            sampled (the loop at step {r.dt * 1e3:g} ms: {r.modes} modes, "
+                f"{r.transitions} transitions per rho, trigger branches released / kept)",
+                f"certified:         {'yes' if r.certified else 'no'}, scope: {r.scope}",
+                f"verdict:           {r.message or 'certified'}",
+                f"gamma certified:   {gam} (sum z'z dt <= gamma^2 sum w'w dt from rest, "
+                "road rate held over each step)",
+                f"eps:               {r.eps:.6g} (1)",
+                "rho solved:        "
+                + ", ".join(
+                    f"{c.rho:.4g} ("
+                    + (f"max eig {c.max_eig:.2e}" if c.max_eig is not None else c.status)
+                    + ")"
+                    for c in r.per_rho
+                ),
+                "dense check:       "
+                + (
+                    "n/a"
+                    if r.dense_worst is None
+                    else f"{r.dense_rho} rho, worst max eig {r.dense_worst:.3e} at rho = "
+                    f"{r.dense_worst_rho:.4g} (relative, must be < 0)"
+                ),
+                f"time:              {r.time_s:.1f} s",
+            ]
+        )
+    )
     return 0 if r.certified else 1
