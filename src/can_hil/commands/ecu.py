@@ -43,7 +43,7 @@ def run(a: argparse.Namespace) -> int:
         c = ctl.load(a.controller)
         assert c is not None, "passive has no network to shape"
         h, tm, tM = c.network.h, c.network.tau_m, c.network.tau_M
-        canbus = None
+        canbus, full = None, a.vehicle == "full"
         if a.scenario is not None:  # its bounds, and its bus model if delay = "canbus"
             from can_hil.model.network import CanBusConfig
             from can_hil.model.scenario import load
@@ -53,6 +53,7 @@ def run(a: argparse.Namespace) -> int:
             h, tm, tM = network_bounds(sc, c)
             if sc.delay == "canbus":
                 canbus = sc.canbus or CanBusConfig()
+            full = full or (a.vehicle is None and is_full(sc))
         h = a.h if a.h is not None else h
         tm = a.tau_min if a.tau_min is not None else tm
         tM = a.tau_max if a.tau_max is not None else tM
@@ -60,7 +61,7 @@ def run(a: argparse.Namespace) -> int:
 
         check_network(h, tm, tM)
         return main_shaper(
-            h, tm, tM, a.seed or 0, out, a.duration, a.time_base, a.delay, canbus=canbus
+            h, tm, tM, a.seed or 0, out, a.duration, a.time_base, a.delay, canbus=canbus, full=full
         )
     sc = vehicle_scenario(a)
     corners = _corners(a.role, getattr(a, "corner", None), is_full(sc))
@@ -140,6 +141,11 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
         "--scenario",
         help="scenario whose [network] bounds apply and whose delay = 'canbus' selects the "
         "CAN bus model (docs/busmodel.md)",
+    )
+    r.add_argument(
+        "--vehicle",
+        choices=("quarter", "full"),
+        help="the vehicle whose frames the CAN bus model analyses (default: the scenario's)",
     )
     r.add_argument("--h", type=float, help="sampling period (s)")
     r.add_argument("--tau-min", type=float, help="delay lower bound (s)")

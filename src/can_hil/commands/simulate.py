@@ -107,6 +107,8 @@ def _run_full(a: argparse.Namespace, sc: Any) -> int:
     diverged = 0
     for spec, c in ctrls:
         name = spec if c is None else c.name
+        if c is not None and sc.delay == "canbus":
+            _print_bus_analysis(sc, c)  # refused here (exit 2) when a corner can exceed tau_M
         try:
             d = vehicle_summary(sc, simulate_vehicle(sc, c))
         except DivergenceError as exc:
@@ -118,6 +120,17 @@ def _run_full(a: argparse.Namespace, sc: Any) -> int:
             continue
         print(dumps(d) if a.json else format_vehicle(d), flush=True)
     return 1 if diverged else 0
+
+
+def _print_bus_analysis(sc: Any, c: Any) -> None:
+    """The four corners' response-time analysis on the bus model, before the run."""
+    from can_hil.control.busdelay import VehicleBusDelay
+    from can_hil.model.network import CanBusConfig
+    from can_hil.sim.simulate import network_bounds
+
+    law = VehicleBusDelay(sc.canbus or CanBusConfig(), *network_bounds(sc, c), seed=sc.seed)
+    for line in law.lines():
+        print(f"can-hil simulate: {c.name}: {line}", file=sys.stderr, flush=True)
 
 
 def add_subparser(sub: Any) -> argparse.ArgumentParser:

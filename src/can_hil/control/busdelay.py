@@ -40,9 +40,18 @@ from can_hil.errors import InputError
 from can_hil.model.network import CanBusConfig
 
 # the emulator's own frames, never on the modeled bus: the shaper's re-emission of a
-# sample stands for the end of that sample's one transmission
-NOT_ON_BUS = (fr.ID_SENSOR_SAMPLE_DELIVERED,)
+# sample stands for the end of that sample's one transmission (the quarter car's and
+# every corner's SensorSampleDelivered<c>)
+NOT_ON_BUS = tuple(
+    fr.frame_id(fr.corner_name(fr.SENSOR_SAMPLE_DELIVERED, c)) for c in (None, *fr.CORNERS)
+)
 SECOC_SYNC_PERIOD_S = 1.0
+#: the full vehicle's sample frames SensorSample<c>, in CORNERS order (0x082 .. 0x088)
+CORNER_SAMPLE_IDS = tuple(fr.frame_id(fr.corner_name(fr.SENSOR_SAMPLE, c)) for c in fr.CORNERS)
+
+
+def _is_corner_frame(name: str) -> bool:
+    return name.endswith(fr.CORNERS)
 
 
 def bus_timing(cfg: CanBusConfig) -> bm.BusTiming:
@@ -50,8 +59,15 @@ def bus_timing(cfg: CanBusConfig) -> bm.BusTiming:
     return bm.BusTiming(cfg.bitrate, cfg.data_bitrate)
 
 
-def dbc_frames(secoc: bool = False) -> list[tuple[int, str, int, bool, float | None]]:
-    """(ID, name, bytes, FD, cycle time s or None) of the DBC's frames on the modeled bus."""
+def dbc_frames(
+    secoc: bool = False, full: bool = False
+) -> list[tuple[int, str, int, bool, float | None]]:
+    """(ID, name, bytes, FD, cycle time s or None) of the DBC's frames on the modeled bus.
+
+    The quarter car's bus carries its own frames (SensorSample, SensorAlive,
+    ActuatorStatus) and RunControl; the full vehicle's (full=True) the four corners'
+    SensorSample<c>, SensorAlive<c>, ActuatorStatus<c> and RunControl: what the
+    emulator's nodes send in either case."""
     out = []
     sec = {}
     if secoc:
@@ -60,6 +76,8 @@ def dbc_frames(secoc: bool = False) -> list[tuple[int, str, int, bool, float | N
     for m in fr.load_db().messages:
         if m.frame_id in NOT_ON_BUS:
             continue
+        if m.frame_id != fr.ID_RUN_CONTROL and _is_corner_frame(m.name) != full:
+            continue
         cyc = m.cycle_time / 1000 if m.cycle_time else None
         s = sec.get(m.frame_id)
         out.append((m.frame_id, m.name, s.length if s else m.length, s is not None, cyc))
@@ -67,6 +85,15 @@ def dbc_frames(secoc: bool = False) -> list[tuple[int, str, int, bool, float | N
         if fid not in {o[0] for o in out} and fid not in NOT_ON_BUS:
             out.append((fid, s.name, s.length, True, SECOC_SYNC_PERIOD_S))
     return out
+
+
+def dbc_ids(secoc: bool = False) -> list[int]:
+    """Every identifier of the DBC (and of the SecOC DBC): never used by the background."""
+    ids = {m.frame_id for m in fr.load_db().messages}
+    if secoc:
+        path = Path(fr.dbc_path()).with_name("can_hil_secoc.dbc")
+        ids |= {m.frame_id for m in fr.load_db(path).messages}
+    return sorted(ids)
 
 
 def _c(n: int, fd: bool, timing: bm.BusTiming) -> float:
@@ -85,10 +112,13 @@ class Analysis:
     tau_M: float
     background_load: float  # measured from the generated set's exact frames (fraction)
     background_messages: int
+    frame: str = fr.SENSOR_SAMPLE  # the analysed frame's DBC name
+    can_id: int = fr.ID_SENSOR_SAMPLE
 
     def line(self) -> str:
+        who = "" if self.frame == fr.SENSOR_SAMPLE else f"{self.frame} ({self.can_id:#05x}) "
         return (
-            f"CAN bus model: sample delay {1e3 * self.best_delay_s:.3f} .. "
+            f"CAN bus model: {who}sample delay {1e3 * self.best_delay_s:.3f} .. "
             f"{1e3 * self.worst_delay_s:.3f} ms (base {1e3 * self.base_s:.3f} ms + worst-case "
             f"response {1e3 * self.response.r_s:.3f} ms, Davis et al. 2007) against "
             f"[{1e3 * self.tau_m:g}, {1e3 * self.tau_M:g}] ms; background "
@@ -105,6 +135,8 @@ class Analysis:
             "worst_delay_s": self.worst_delay_s,
             "background_load": self.background_load,
             "background_messages": self.background_messages,
+            "frame": self.frame,
+            "can_id": self.can_id,
             "source": "Davis, Burns, Bril, Lukkien 2007, eqs. (5)-(10)",
         }
 
@@ -114,6 +146,8 @@ class CanBusDelay:
 
     Raises InputError at construction when the analysis cannot show the delays
     inside [tau_m, tau_M] (the line names the numbers)."""
+
+    FULL = False  # the quarter car's frames (VehicleBusDelay: the four corners')
 
     def __init__(
         self,
@@ -128,20 +162,27 @@ class CanBusDelay:
         self.cfg, self.h, self.tau_m, self.tau_M, self.seed = cfg, h, tau_m, tau_M, seed
         self.timing = bus_timing(cfg)
         self.base = tau_m if cfg.base_latency_s is None else cfg.base_latency_s
-        self.frames = dbc_frames(secoc)
-        excl = [f[0] for f in self.frames] + list(NOT_ON_BUS)
+        self.frames = dbc_frames(secoc, full=self.FULL)
+        self.names = {f[0]: f[1] for f in self.frames}
         self.background = bm.make_background(
             cfg.background_load,
             self.timing,
             seed,
             cfg.background_ids,
-            exclude=excl,
+            exclude=dbc_ids(secoc),
             jitter_fraction=cfg.background_jitter,
         )
-        sample = next(f for f in self.frames if f[0] == fr.ID_SENSOR_SAMPLE)
-        self.sample_size = sample[2], sample[3]  # bytes, FD
-        self.sample_bits = bm.worst_case_bits(sample[2], fd=sample[3], brs=sample[3])
-        self.analysis = self._analyse()
+        self.sample_ids = CORNER_SAMPLE_IDS if self.FULL else (fr.ID_SENSOR_SAMPLE,)
+        by_id = {f[0]: f for f in self.frames}
+        # (bytes, FD) and worst-case length of each sample frame, by ID
+        self.size_by_id = {i: (by_id[i][2], by_id[i][3]) for i in self.sample_ids}
+        self.bits_by_id = {
+            i: bm.worst_case_bits(n, fd=fd, brs=fd) for i, (n, fd) in self.size_by_id.items()
+        }
+        self.sample_size = self.size_by_id[self.sample_ids[0]]
+        self.sample_bits = self.bits_by_id[self.sample_ids[0]]
+        self.analyses = self._analyse()
+        self.analysis = max(self.analyses, key=lambda a: a.worst_delay_s)
         self.last_arrival = -math.inf
         # offline: the bus with the background and stand-ins of the DBC's cyclic frames
         self.bus = bm.CanBus()
@@ -152,8 +193,11 @@ class CanBusDelay:
         ]
         self._bg = bm.background_frames(self.background + stand_in, self.timing, seed)
         self._next = next(self._bg, None)
+        self.busy_by_frame: dict[str, float] = {}  # s of bus time per DBC name / background
+        self.count_by_frame: dict[str, int] = {}
+        self.account_until = math.inf  # transmissions starting later are not counted
 
-    def _analyse(self) -> Analysis:
+    def _analyse(self) -> list[Analysis]:
         t = self.timing
         streams = [
             Stream(fid, _c(n, fd, t), cyc if cyc is not None else self.h, 0.0, name)
@@ -163,53 +207,97 @@ class CanBusDelay:
             Stream(m.can_id, m.worst_bits().time_s(t), m.period_s, m.jitter_s, f"bg{m.can_id:#x}")
             for m in self.background
         ]
-        m = next(s for s in streams if s.can_id == fr.ID_SENSOR_SAMPLE)
-        r = response_time(m, streams, 1.0 / t.bitrate)
-        n, fd = self.sample_size
-        best = self.base + bm.best_case_bits(n, fd=fd, brs=fd).eof_s(t)
-        a = Analysis(
-            r,
-            self.base,
-            best,
-            self.base + r.r_s,
-            self.tau_m,
-            self.tau_M,
-            bm.utilisation(self.background, t),
-            len(self.background),
-        )
-        if a.worst_delay_s > self.tau_M:
+        out = []
+        for sid in self.sample_ids:
+            m = next(s for s in streams if s.can_id == sid)
+            try:
+                r = response_time(m, streams, 1.0 / t.bitrate)
+            except InputError as exc:  # no bound at all: the bus is overloaded
+                raise InputError(f"network.delay canbus: {exc}") from None
+            n, fd = self.size_by_id[sid]
+            out.append(
+                Analysis(
+                    r,
+                    self.base,
+                    self.base + bm.best_case_bits(n, fd=fd, brs=fd).eof_s(t),
+                    self.base + r.r_s,
+                    self.tau_m,
+                    self.tau_M,
+                    bm.utilisation(self.background, t),
+                    len(self.background),
+                    m.name,
+                    sid,
+                )
+            )
+        over = [a for a in out if a.worst_delay_s > self.tau_M]
+        if over:
+            a = max(over, key=lambda a: a.worst_delay_s)
+            who = "" if not self.FULL else f" of {a.frame} ({a.can_id:#05x})"
+            also = [o.frame for o in over if o is not a]
             raise InputError(
-                f"network.delay canbus: worst-case sample delay {1e3 * a.worst_delay_s:.3f} ms "
-                f"(base {1e3 * self.base:.3f} ms + response {1e3 * r.r_s:.3f} ms, Davis et al. "
-                f"2007) exceeds tau_M {1e3 * self.tau_M:g} ms"
+                f"network.delay canbus: worst-case sample delay{who} "
+                f"{1e3 * a.worst_delay_s:.3f} ms (base {1e3 * self.base:.3f} ms + response "
+                f"{1e3 * a.response.r_s:.3f} ms, Davis et al. 2007) exceeds tau_M "
+                f"{1e3 * self.tau_M:g} ms" + (f" (also {', '.join(also)})" if also else "")
             )
         if self.base < self.tau_m:
             raise InputError(
                 f"network.base_latency_s {self.base:g} s is below tau_m {self.tau_m:g} s: "
                 "delays could fall below tau_m"
             )
-        return a
+        return out
+
+    def lines(self) -> list[str]:
+        """The analysis, one line per analysed sample frame."""
+        return [a.line() for a in self.analyses]
 
     def _fed_to(self, t: float) -> None:
         while self._next is not None and self._next.t_queue <= t:
             self.bus.queue(self._next)
             self._next = next(self._bg, None)
 
+    def _advance(self, until: float) -> list[bm.Transmission]:
+        """bus.advance with the bus time of every transmission counted per frame."""
+        out = self.bus.advance(until)
+        for tr in out:
+            if tr.start < self.account_until:
+                k = self.names.get(tr.frame.can_id, "background")
+                self.busy_by_frame[k] = self.busy_by_frame.get(k, 0.0) + tr.frame.duration_s
+                self.count_by_frame[k] = self.count_by_frame.get(k, 0) + 1
+        return out
+
+    def bus_load(self, span_s: float) -> dict[str, Any]:
+        """Bus load per frame (% of the nominal bit rate) over the run's span (s): each
+        DBC frame by name, the background as one entry, and the total."""
+        per = {k: 100 * v / span_s for k, v in sorted(self.busy_by_frame.items())}
+        return {
+            "bus_load_percent": per,
+            "frames": dict(sorted(self.count_by_frame.items())),
+            "total_bus_load_percent": sum(per.values()),
+            "span_s": span_s,
+            "bitrate_bit_s": self.timing.bitrate,
+            "source": "the offline bus model's transmissions (exact lengths; samples worst case)",
+        }
+
+    def _sample_frame(self, can_id: int, send_time: float, tag: object) -> bm.Frame:
+        b = self.bits_by_id[can_id]
+        return bm.Frame(
+            can_id,
+            send_time + self.base,
+            b.time_s(self.timing),
+            b.eof_s(self.timing),
+            deadline=send_time + self.tau_M,
+            tag=tag,
+        )
+
     def delay_of(self, send_time: float) -> float:
         """Modeled delay (s) of a sample taken at send_time (s), samples in time order."""
-        f = bm.Frame(
-            fr.ID_SENSOR_SAMPLE,
-            send_time + self.base,
-            self.sample_bits.time_s(self.timing),
-            self.sample_bits.eof_s(self.timing),
-            deadline=send_time + self.tau_M,
-            tag="sample",
-        )
+        f = self._sample_frame(fr.ID_SENSOR_SAMPLE, send_time, "sample")
         self.bus.queue(f)
         while True:
             horizon = max(f.t_queue, self.bus.free_at)
             self._fed_to(horizon)
-            for tr in self.bus.advance(horizon):
+            for tr in self._advance(horizon):
                 if tr.frame is f:
                     return tr.received - send_time
             if any(a is f for a in self.bus.aborted):
@@ -229,3 +317,43 @@ class CanBusDelay:
         arrival = int(arrival_steps(send_step, tau, dt, lo, hi, self.last_arrival))
         self.last_arrival = arrival
         return arrival, tau
+
+
+class VehicleBusDelay(CanBusDelay):
+    """The full vehicle's four corners on one modeled bus (sim/vehicle.py).
+
+    Every corner's released sample is queued as its own SensorSample<c> (IDs
+    0x082, 0x084, 0x086, 0x088, worst-case length) at its instant + the base
+    latency; the four corners' frames of one instant arbitrate with each other
+    (FL first) and with the background and the stand-ins of the corners'
+    SensorAlive<c>, ActuatorStatus<c> and RunControl.  The response-time
+    analysis runs per corner (a corner's interference includes the corners
+    of lower ID); any corner's worst case beyond tau_M is refused.
+
+    Use: `offer` every sample of one instant, then `advance` to just before the
+    next instant's frames can be queued; the transmissions decided by then come
+    back with their delays.  Deciding arbitrations only up to that horizon keeps
+    the model exact when a frame waits past the next instant (a lower ID queued
+    then goes first)."""
+
+    FULL = True
+
+    def offer(self, corner: int, send_time: float, tag: object = None) -> None:
+        """Queue corner `corner`'s (index into CORNERS) sample taken at send_time (s)."""
+        self.bus.queue(
+            self._sample_frame(CORNER_SAMPLE_IDS[corner], send_time, (corner, send_time, tag))
+        )
+
+    def advance(self, until: float) -> list[tuple[int, float, Any, float]]:
+        """Decide every arbitration starting by `until` (s; all frames queued by then must
+        be offered): [(corner, send time s, tag, delay s)] of the samples sent, in the
+        order they were transmitted."""
+        self._fed_to(until)
+        out = []
+        for tr in self._advance(until):
+            if isinstance(tr.frame.tag, tuple):
+                j, sent, tag = tr.frame.tag
+                out.append((j, sent, tag, tr.received - sent))
+        if any(isinstance(a.tag, tuple) for a in self.bus.aborted):
+            raise AssertionError("a sample aborted although the analysis bounds it")
+        return out

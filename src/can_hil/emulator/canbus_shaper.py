@@ -17,6 +17,12 @@ analysed one by that lateness (listed in shaper.json `queued_late_seqs`).
 (The lag shifts the real frames against the sample by a constant; the base
 latency already stands for an arbitrary constant.)
 
+On the full vehicle (full=True) each corner's SensorSample<c> is queued on the
+model at its own identifier (0x082 .. 0x088) at its instant + base, so the four
+corners' samples of one instant arbitrate with each other (FL first), with
+the corners' heartbeats and actuator status seen on the bus and with the
+background; the analysis is VehicleBusDelay's, per corner.
+
 A sample whose transmission could not end by its sampling instant + tau_M
 (less the shaper's guard) is aborted, as a sender's transmit timeout would
 (a TX deadline monitor cancelling the pending request in the controller's
@@ -38,7 +44,7 @@ import can
 
 from can_hil.can import busmodel as bm
 from can_hil.can import frames as fr
-from can_hil.control.busdelay import Analysis, CanBusDelay
+from can_hil.control.busdelay import Analysis, CanBusDelay, VehicleBusDelay
 from can_hil.emulator.shaper import GUARD_S, Shaper
 from can_hil.model.network import CanBusConfig
 
@@ -53,10 +59,19 @@ def shaped_bounds(tau_m: float, tau_M: float, guard: float = GUARD_S) -> tuple[f
 
 
 def analyse(
-    cfg: CanBusConfig, h: float, tau_m: float, tau_M: float, seed: int, secoc: bool
+    cfg: CanBusConfig,
+    h: float,
+    tau_m: float,
+    tau_M: float,
+    seed: int,
+    secoc: bool,
+    full: bool = False,
 ) -> CanBusDelay:
-    """The shaper's delay law with its analysis; InputError when it cannot hold tau_M."""
+    """The shaper's delay law with its analysis; InputError when it cannot hold tau_M
+    (full: the four corners' samples, each analysed)."""
     lo, hi = shaped_bounds(tau_m, tau_M)
+    if full:
+        return VehicleBusDelay(cfg, h, lo, hi, seed=seed, secoc=secoc)
     return CanBusDelay(cfg, h, lo, hi, seed=seed, secoc=secoc)
 
 
@@ -73,9 +88,11 @@ class CanBusShaper(Shaper):
         cfg: CanBusConfig,
         secoc: bool = False,
         time_base: str = "seq",
+        full: bool = False,
     ) -> None:
         super().__init__(h, tau_m, tau_M, seed, t0, time_base)
-        self.law = analyse(cfg, h, tau_m, tau_M, seed, secoc)
+        self.full = full
+        self.law = analyse(cfg, h, tau_m, tau_M, seed, secoc, full)
         self.timing = self.law.timing
         self.bus = bm.CanBus()
         self._bg = bm.background_frames(self.law.background, self.timing, seed, t0=t0)
@@ -83,6 +100,7 @@ class CanBusShaper(Shaper):
         self.modeled: Counter[str] = Counter()
         self.sample_delays: list[float] = []
         self.queued_late: list[int] = []  # samples queued after instant + base (host stalls)
+        self.queued_late_corner: dict[str, list[int]] = {}  # the same per full-vehicle corner
 
     @property
     def analysis(self) -> Analysis:
@@ -94,7 +112,7 @@ class CanBusShaper(Shaper):
 
     def observe(self, msg: can.Message, rx: float) -> None:
         """A frame seen on the real bus: onto the model (samples via `offer`)."""
-        if msg.arbitration_id == fr.ID_SENSOR_SAMPLE or msg.is_error_frame:
+        if msg.is_error_frame or fr.corner_of_id(msg.arbitration_id, fr.SENSOR_SAMPLE)[0]:
             return
         self.bus.queue(self._frame(msg, rx + OBSERVE_LAG_S))
         self.modeled[f"0x{msg.arbitration_id:03X}"] += 1
@@ -102,7 +120,11 @@ class CanBusShaper(Shaper):
     def _enqueue(self, msg, fwd, seq: int, sent: float, rx: float) -> None:
         t_q = max(sent + self.law.base, rx + OBSERVE_LAG_S)
         if t_q > sent + self.law.base:  # seen later than base - lag after its instant
-            self.queued_late.append(seq)
+            _, corner = fr.corner_of_id(msg.arbitration_id, fr.SENSOR_SAMPLE)
+            if corner is None:
+                self.queued_late.append(seq)
+            else:
+                self.queued_late_corner.setdefault(corner, []).append(seq)
         deadline = sent + self.law.tau_M
         f = self._frame(msg, t_q, deadline=deadline, tag=(fwd, seq, sent))
         self.modeled[f"0x{msg.arbitration_id:03X}"] += 1
@@ -111,6 +133,12 @@ class CanBusShaper(Shaper):
             self.bus.queue(bm.Frame(f.can_id, t_q, f.duration_s, f.eof_s))  # still sent
             return
         self.bus.queue(f)
+
+    def _enqueue_corner(self, corner: str, fwd: can.Message, seq: int, sent: float, rx: float):
+        """A full-vehicle corner's sample: on the model at its own ID (SensorSample<c>)."""
+        sid = fr.frame_id(fr.corner_name(fr.SENSOR_SAMPLE, corner))
+        msg = can.Message(arbitration_id=sid, data=fwd.data, is_extended_id=False)
+        self._enqueue(msg, fwd, seq, sent, rx)
 
     def _reject(self, msg: can.Message, rx: float) -> None:
         """An invalid sample frame: not forwarded, but it was transmitted."""
@@ -142,6 +170,9 @@ class CanBusShaper(Shaper):
         return {
             "law": "canbus",
             "analysis": self.analysis.as_dict(),
+            **(
+                {"analyses": {a.frame: a.as_dict() for a in self.law.analyses}} if self.full else {}
+            ),
             "modeled_frames": dict(self.modeled),
             "modeled_bus_load": self.bus.busy_s / busy_span if busy_span > 0 else None,
             "bitrate_bit_s": self.timing.bitrate,
@@ -149,4 +180,5 @@ class CanBusShaper(Shaper):
             "observe_lag_s": OBSERVE_LAG_S,
             # the analysis bounds the samples queued at instant + base; these came later
             "queued_late_seqs": self.queued_late,
+            **({"queued_late_seqs_by_corner": self.queued_late_corner} if self.full else {}),
         }

@@ -155,6 +155,7 @@ def _ecu_cmd(role: str, a: dict) -> list[str]:
                 str(a["duration"]),
             ]
             + (["--scenario", a["scenario"]] if a.get("canbus") else [])
+            + (["--vehicle", "full"] if a.get("canbus") and a.get("full") else [])
             + out
         )
     if role == "actuator":
@@ -213,7 +214,7 @@ def run_emulation(
     )
     if stallmon.enabled():
         stallmon.default_period()  # a bad CAN_HIL_STALLMON_PERIOD_S is refused here
-    bus_analysis = _canbus_analysis(sc, ctrl, secoc_key is not None)  # refused before the run
+    bus_analysis = _canbus_analysis(sc, ctrl, secoc_key is not None, full)  # refused before
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json", stallmon.FILE]
@@ -259,8 +260,8 @@ def run_emulation(
             desc = f"{env_bus.get('CAN_INTERFACE')} {env_bus.get('CAN_CHANNEL', '')} in private "
             desc += f"network namespace {ns.name}"
         say(f"can-hil run: bus {desc}")
-        if bus_analysis is not None:
-            say(f"can-hil run: {bus_analysis}")
+        for line in bus_analysis or []:
+            say(f"can-hil run: {line}")
 
         def start(role: str, extra: list[str] | None = None) -> Proc:
             cmd = (
@@ -412,15 +413,13 @@ def _check_full(
         raise InputError("--inject is for the quarter car; not with the full vehicle yet")
     if key is not None:
         raise InputError("--secoc is for the quarter car; not with the full vehicle yet")
-    if sc.delay == "canbus":
-        raise InputError(
-            "[network] delay = 'canbus' is for the quarter car; the full vehicle's shaper "
-            "draws uniform, min or max delays"
-        )
 
 
-def _canbus_analysis(sc: Scenario, ctrl: Controller, secoc: bool) -> str | None:
-    """delay = "canbus": the shaper's analysis, run here first (InputError: exit 2)."""
+def _canbus_analysis(
+    sc: Scenario, ctrl: Controller, secoc: bool, full: bool = False
+) -> list[str] | None:
+    """delay = "canbus": the shaper's analysis, run here first (InputError: exit 2); one
+    line per analysed sample frame (the full vehicle: one per corner)."""
     if sc.delay != "canbus":
         return None
     from can_hil.emulator.canbus_shaper import analyse
@@ -428,8 +427,8 @@ def _canbus_analysis(sc: Scenario, ctrl: Controller, secoc: bool) -> str | None:
     from can_hil.sim.simulate import network_bounds
 
     h, tau_m, tau_M = network_bounds(sc, ctrl)
-    law = analyse(sc.canbus or CanBusConfig(), h, tau_m, tau_M, sc.seed, secoc)
-    return law.analysis.line()
+    law = analyse(sc.canbus or CanBusConfig(), h, tau_m, tau_M, sc.seed, secoc, full)
+    return law.lines()
 
 
 def _raise_interrupt(signum, frame):  # noqa: ARG001

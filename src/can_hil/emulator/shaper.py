@@ -174,6 +174,7 @@ def run_shaper(
     time_base: str = "seq",
     distribution: str = "uniform",
     canbus: CanBusConfig | None = None,
+    full: bool = False,
 ) -> int:
     with open_bus() as bus:
         ready("shaper")
@@ -188,7 +189,9 @@ def run_shaper(
         else:
             from can_hil.emulator.canbus_shaper import CanBusShaper
 
-            sh = CanBusShaper(h, tau_m, tau_M, seed, t0, canbus, secured.enabled(), time_base)
+            sh = CanBusShaper(
+                h, tau_m, tau_M, seed, t0, canbus, secured.enabled(), time_base, full=full
+            )
         rows: list[tuple[int, float, float, float, float, int]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False

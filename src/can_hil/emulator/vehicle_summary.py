@@ -23,7 +23,12 @@ from can_hil.emulator import delivery, stallmon
 from can_hil.model.scenario import Scenario
 from can_hil.sim.metrics import rms
 from can_hil.sim.vehicle import CORNERS, VehicleResult, corner_seeds, simulate_vehicle
-from can_hil.sim.vehicle_metrics import vehicle_summary
+from can_hil.sim.vehicle_metrics import (
+    delay_stats,
+    format_bus_load,
+    format_delays,
+    vehicle_summary,
+)
 
 
 def _pct(a: float, b: float) -> float:
@@ -125,6 +130,9 @@ def summarize_vehicle(
         p = out / f"{role}.json"
         if p.exists():
             d[role] = json.loads(p.read_text())
+    if sc.delay == "canbus":
+        d["network"] = emulated_network(out, log, h, tau_m, tau_M, d.get("shaper", {}))
+        d["offline"]["network"] = off.get("network")
     d["actuator"] = {
         c: json.loads((out / f"actuator-{c}.json").read_text())
         for c in CORNERS
@@ -132,6 +140,62 @@ def summarize_vehicle(
     }
     (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
     return d
+
+
+def emulated_network(
+    out: Path, log: buslog.BusLog, h: float, tau_m: float, tau_M: float, shaper: dict
+) -> dict[str, Any]:
+    """delay = "canbus": per corner the delays measured on the bus (delivery - sample
+    instant t0 + seq h, genuine deliveries only) and those the shaper's model requested
+    (shaper_delays.csv), against [tau_m, tau_M] (s) and the shaper's analysed bound."""
+    from can_hil.can import frames as fr
+
+    rows = np.loadtxt(out / "shaper_delays.csv", delimiter=",", skiprows=1, ndmin=2)
+    law = shaper.get("delay_law", {})
+    analyses = law.get("analyses", {})
+    late = law.get("queued_late_seqs_by_corner", {})
+    corners = {}
+    for j, c in enumerate(CORNERS):
+        name = fr.corner_name(fr.SENSOR_SAMPLE, c)
+        rel = {(q, bytes(b)) for _, q, b in log.corner_released.get(c, [])}
+        seen: set = set()
+        measured = []
+        for t, q, b in log.corner_delivered.get(c, []):
+            if (q, bytes(b)) in rel and (q, bytes(b)) not in seen and log.t0 is not None:
+                seen.add((q, bytes(b)))
+                measured.append(t - (log.t0 + q * h))
+        mine = rows[rows[:, 5] == j] if rows.size else rows
+        a = analyses.get(name, {})
+        corners[c] = {
+            "frame": name,
+            "can_id": fr.frame_id(name),
+            "measured": delay_stats(np.array(measured), tau_m, tau_M),
+            "modeled": delay_stats(mine[:, 2] if mine.size else np.array([]), tau_m, tau_M),
+            "analysed_best_s": a.get("best_delay_s"),
+            "analysed_worst_s": a.get("worst_delay_s"),
+            "queued_late_seqs": late.get(c, []),
+        }
+    return {
+        "law": "canbus",
+        "corners": corners,
+        "modeled_bus_load": law.get("modeled_bus_load"),
+        "modeled_frames": law.get("modeled_frames"),
+        "source": "bus.log (measured) and shaper_delays.csv requested_delay_s (modeled); "
+        "analysis: shaper.json delay_law.analyses",
+    }
+
+
+def _delay_rows(net: dict[str, Any], which: str) -> list[str]:
+    rows = {
+        c: {
+            **v[which],
+            "frame": v["frame"],
+            "can_id": v["can_id"],
+            "analysed_worst_s": v["analysed_worst_s"] or float("nan"),
+        }
+        for c, v in net["corners"].items()
+    }
+    return [f"  {k:<20}  {v}" for k, v in format_delays(rows, which)]
 
 
 def format_vehicle_run(d: dict[str, Any]) -> str:
@@ -168,4 +232,15 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
         f"  bus load    {d['bus_load'].get('total_bus_load_percent', 0):.2f} % of 500 kbit/s: "
         + ", ".join(f"{k} {v:.2f} %" for k, v in load.items())
     )
+    net = d.get("network")
+    if net is not None:
+        lines += _delay_rows(net, "measured") + _delay_rows(net, "modeled")
+        on = o.get("network")
+        if on is not None:
+            rows = format_delays(on["corners"], "offline")
+            lines += [f"  {k:<20}  {v}" for k, v in rows]
+            lines.append(f"  offline bus model   {format_bus_load(on['bus_load'])}")
+        mb = net.get("modeled_bus_load")
+        if mb is not None:
+            lines.append(f"  modeled bus load    {100 * mb:.2f} % (background + every frame seen)")
     return "\n".join(lines)

@@ -5,7 +5,11 @@ outputs y = [body vertical acceleration at the corner (m/s^2), suspension
 deflection (m)] every h, its own EventTrigger, its own BoundedDelay (seed
 SeedSequence([scenario seed, corner index]) unless given), and its own
 controller runtime (control.runtime.DofcRuntime: the event-driven ZOH and the
-eq. 12 history), fed the corner's own rho.  The step order is that of
+eq. 12 history), fed the corner's own rho.  With `[network] delay = "canbus"` the four corners
+share one modeled CAN bus instead (control/busdelay.py VehicleBusDelay): each
+released sample is its corner's SensorSample<c> frame, arbitrating with the
+other corners' and the background; its delay is where the model says the
+transmission ended.  The step order is that of
 sim/simulate.py `_simulate_stepwise`: deliver the packets due at step k,
 u = runtime.step(rho), apply the actuator (model/vehicle.py Actuator: lag,
 fault, saturation), at a sampling instant sample y with that force and offer
@@ -19,13 +23,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from can_hil.control.busdelay import VehicleBusDelay
 from can_hil.control.controller import Controller
-from can_hil.control.delay import BoundedDelay
+from can_hil.control.delay import BoundedDelay, arrival_steps, grid_bounds
 from can_hil.control.dofc import DiscreteDofc, discretize
 from can_hil.control.history import ring_length
 from can_hil.control.runtime import DofcRuntime
 from can_hil.control.trigger import EventTrigger
 from can_hil.errors import DivergenceError, InputError
+from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import Scenario
 from can_hil.model.tracks import Tracks
 from can_hil.model.vehicle import CORNERS, NQ, Actuator, Vehicle, arrays, derivative, rk4_step
@@ -65,7 +71,13 @@ class _CornerLink:
         ctrl = dd.controller
         self.rt = DofcRuntime(dd, history=ring_length(h, tau_M))
         self.trig = EventTrigger(ctrl.trigger.eps, ctrl.trigger.Omega)
-        self.delay = BoundedDelay(tau_m, tau_M, seed=seed, distribution=sc.delay)
+        # delay = "canbus": the shared bus model decides (simulate_vehicle), not a draw
+        self.delay = (
+            None
+            if sc.delay == "canbus"
+            else BoundedDelay(tau_m, tau_M, seed=seed, distribution=sc.delay)
+        )
+        self.last_arrival = -np.inf
         self.pending: deque[tuple[int, int, np.ndarray]] = deque()
         self.sampled = 0
         self.sent = 0
@@ -76,12 +88,25 @@ class _CornerLink:
             self.rt.on_sample(i, y)
         return self.rt.step(rho)
 
-    def sample(self, k: int, i: int, y: np.ndarray, dt: float) -> None:
+    def sample(self, k: int, i: int, y: np.ndarray, dt: float) -> bool:
+        """Offer sample i (step k) to the trigger; True when released."""
         self.sampled += 1
-        if self.trig.check(y):
+        if not self.trig.check(y):
+            return False
+        self.sent += 1
+        if self.delay is not None:
             arr, _ = self.delay.schedule_steps(k, dt)
             self.pending.append((arr, i, y.copy()))
-            self.sent += 1
+        return True
+
+    def arrive(
+        self, k: int, i: int, y: np.ndarray, tau: float, dt: float, bounds: tuple[int, int]
+    ) -> None:
+        """Sample i taken at step k delivered after tau (s) by the bus model (bounds: the
+        grid points of [tau_m, tau_M], delay.grid_bounds)."""
+        arr = int(arrival_steps(k, tau, dt, bounds[0], bounds[1], self.last_arrival))
+        self.last_arrival = arr
+        self.pending.append((arr, i, y))
 
 
 @dataclass
@@ -105,6 +130,8 @@ class VehicleResult:
     sampled: np.ndarray  # (4,)
     transmitted: np.ndarray  # (4,)
     missing_history: int = 0
+    # delay = "canbus": the bus model's record (bus_record()), else None
+    network: dict | None = None
 
 
 def simulate_vehicle(
@@ -149,6 +176,12 @@ def simulate_vehicle(
         dd = _SharedBlend(d0.controller, d0.dt, d0.K, d0.Df)
         links = [_CornerLink(dd, tau, sc, sd) for sd in seeds]
         sps = links[0].rt.sps
+    bus: VehicleBusDelay | None = None
+    if links and sc.delay == "canbus":  # refused here when a corner's worst case > tau_M
+        bus = VehicleBusDelay(sc.canbus or CanBusConfig(), *tau, seed=sc.seed)
+        bus.account_until = sc.duration_s
+        bounds = grid_bounds(tau[1], tau[2], dt)
+        taus: list[list[tuple[int, float]]] = [[] for _ in CORNERS]
     act = Actuator(p, dt)
     s = np.zeros((n + 1, 2 * NQ))
     if x0 is not None:
@@ -168,7 +201,14 @@ def simulate_vehicle(
             if links and k % sps == 0 and (k // sps) * h < limit:
                 d = P.T @ s[k, :3] - s[k, 3:NQ]
                 for j, lk in enumerate(links):
-                    lk.sample(k, k // sps, np.array([cacc[k, j], d[j]]), dt)
+                    y = np.array([cacc[k, j], d[j]])
+                    if lk.sample(k, k // sps, y, dt) and bus is not None:
+                        bus.offer(j, k * dt, (k, k // sps, y))
+                if bus is not None:
+                    # every frame queued before the next instant's (its time + base) is known
+                    for j, _, (ks, i, y), tau_s in bus.advance((k + sps) * dt + bus.base - 1e-9):
+                        links[j].arrive(ks, i, y, tau_s, dt, bounds)
+                        taus[j].append((i, tau_s))
             rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
             s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
             if not np.all(np.abs(s[k + 1]) <= DIVERGED):
@@ -196,7 +236,21 @@ def simulate_vehicle(
         sampled=np.array([lk.sampled for lk in links] if links else [0] * 4),
         transmitted=np.array([lk.sent for lk in links] if links else [0] * 4),
         missing_history=sum(lk.rt.missing_history for lk in links),
+        network=None if bus is None else bus_record(bus, taus, sc.duration_s),
     )
+
+
+def bus_record(bus: VehicleBusDelay, taus: list, span_s: float) -> dict:
+    """What the bus model did: per corner the samples' (index, delay s) in order, the
+    analysis per corner, the bus load per frame over the run's span (s)."""
+    return {
+        "law": "canbus",
+        "delays": {c: np.array(taus[j], dtype=float).reshape(-1, 2) for j, c in enumerate(CORNERS)},
+        "analysis": {c: a.as_dict() for c, a in zip(CORNERS, bus.analyses, strict=True)},
+        "tau_m_s": bus.tau_m,
+        "tau_M_s": bus.tau_M,
+        "bus_load": bus.bus_load(span_s),
+    }
 
 
 __all__ = ["CORNERS", "VehicleResult", "corner_seeds", "simulate_vehicle"]

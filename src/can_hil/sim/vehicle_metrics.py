@@ -71,7 +71,84 @@ def vehicle_summary(sc: Scenario, res: VehicleResult, seeds: list[int] | None = 
     d.update(sc.provenance())
     if sc.vehicle is not None:
         d.update(sc.vehicle.describe())
+    if res.network is not None:
+        d["network"] = network_summary(res.network)
     return d
+
+
+def delay_stats(delays_s: np.ndarray, tau_m: float, tau_M: float) -> dict[str, Any]:
+    """min / median / p99 / max (s) of a corner's delays and how many lie outside
+    [tau_m, tau_M] (s)."""
+    x = np.asarray(delays_s, dtype=float)
+    if x.size == 0:
+        return {"samples": 0}
+    return {
+        "samples": int(x.size),
+        "delay_min_s": float(x.min()),
+        "delay_median_s": float(np.median(x)),
+        "delay_p99_s": float(np.percentile(x, 99)),
+        "delay_max_s": float(x.max()),
+        "delays_out_of_bounds": int(np.sum((x < tau_m) | (x > tau_M))),
+        "tau_m_s": tau_m,
+        "tau_M_s": tau_M,
+    }
+
+
+def network_summary(net: dict[str, Any]) -> dict[str, Any]:
+    """The `network` key of a run on the CAN bus model: per corner the delay distribution
+    against [tau_m, tau_M] beside the analysed bound, and the bus load per frame."""
+    corners = {}
+    for c in CORNERS:
+        a = net["analysis"][c]
+        corners[c] = {
+            "frame": a["frame"],
+            "can_id": a["can_id"],
+            **delay_stats(net["delays"][c][:, 1], net["tau_m_s"], net["tau_M_s"]),
+            "analysed_best_s": a["best_delay_s"],
+            "analysed_worst_s": a["worst_delay_s"],
+            "worst_case_response_s": a["worst_case_response_s"],
+        }
+    a0 = net["analysis"][CORNERS[0]]
+    return {
+        "law": "canbus",
+        "corners": corners,
+        "base_latency_s": a0["base_latency_s"],
+        "background_load": a0["background_load"],
+        "background_messages": a0["background_messages"],
+        "bus_load": net["bus_load"],
+        "analysis_source": a0["source"],
+    }
+
+
+def format_delays(corners: dict[str, Any], label: str = "delay") -> list[tuple[str, str]]:
+    """One row per corner: min / median / p99 / max (ms) against [tau_m, tau_M] and the
+    analysed worst case."""
+    rows = []
+    for c, v in corners.items():
+        if not v.get("samples"):
+            rows.append((f"{c} {label}", "no samples"))
+            continue
+        rows.append(
+            (
+                f"{c} {label}",
+                f"{v['frame']} {v['can_id']:#05x}: {v['samples']} samples, min / median / p99 "
+                f"/ max {1e3 * v['delay_min_s']:.3f} / {1e3 * v['delay_median_s']:.3f} / "
+                f"{1e3 * v['delay_p99_s']:.3f} / {1e3 * v['delay_max_s']:.3f} ms in "
+                f"[{1e3 * v['tau_m_s']:g}, {1e3 * v['tau_M_s']:g}] ms "
+                f"({v['delays_out_of_bounds']} outside); analysed worst "
+                f"{1e3 * v['analysed_worst_s']:.3f} ms",
+            )
+        )
+    return rows
+
+
+def format_bus_load(load: dict[str, Any]) -> str:
+    per = load.get("bus_load_percent", {})
+    rate = load.get("bitrate_bit_s", 500e3) / 1e3
+    total = load.get("total_bus_load_percent", 0)
+    return f"{total:.2f} % of {rate:g} kbit/s: " + ", ".join(
+        f"{k} {v:.2f} %" for k, v in per.items()
+    )
 
 
 def format_vehicle(d: dict[str, Any]) -> str:
@@ -105,6 +182,10 @@ def format_vehicle(d: dict[str, Any]) -> str:
                 f"{v['transmitted']}/{v['sampled']} (delay seed {v['delay_seed']})",
             )
         )
+    net = d.get("network")
+    if net is not None:
+        rows += format_delays(net["corners"])
+        rows.append(("bus load (model)", format_bus_load(net["bus_load"])))
     head = (
         f"controller {d['controller']} | full vehicle ({d.get('vehicle_preset', 'chen-guo')}, "
         f"tracks {d.get('tracks', 'both')}) | {d['road']} | fault {d['fault']} | "
