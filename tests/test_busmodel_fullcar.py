@@ -224,3 +224,48 @@ def test_cli_prints_the_analysis_before_and_the_distribution_after(tmp_path):
         row = next(ln for ln in r.stdout.splitlines() if ln.strip().startswith(f"{c} delay"))
         assert "min / median / p99 / max" in row and "analysed worst" in row
     assert "bus load (model)" in r.stdout and ", background " in r.stdout
+
+
+# --- the shaper on the full car's model, without processes or buses (canbus_shaper.py)
+
+
+def test_shaper_queues_each_corner_at_its_own_id_and_delivers_in_id_order():
+    from can_hil.emulator.canbus_shaper import CanBusShaper
+
+    t0 = 100.0
+    sh = CanBusShaper(H, TAU_M, TAU_M_MAX, seed=0, t0=t0, cfg=CanBusConfig(), full=True)
+    assert [a.frame for a in sh.law.analyses] == [f"SensorSample{c}" for c in CORNERS]
+    rng = np.random.default_rng(1)
+    frames = []
+    for i in range(1, 200):  # every instant a random set of corners, sent 0.5-3 ms late
+        for c in CORNERS:
+            if rng.random() < 0.6:
+                rx = t0 + i * H + float(rng.uniform(0.0005, 0.003))
+                frames.append((rx, fr.encode_sensor_sample(i, 0.1, 0.001, i % 16, corner=c)))
+    frames.sort(key=lambda f: f[0])
+    for rx, msg in frames:
+        sh.advance(rx)
+        sh.observe(msg, rx)
+        sh.offer(msg, rx)
+    t = frames[-1][0]
+    while t < t0 + 200 * H + 0.1:
+        t += 0.001
+        sh.advance(t)
+    out = sh.pop_due(1e9)
+    assert len(out) == len(frames) and sh.dropped == {} and sh.queued_late_corner == {}
+    assert sh.modeled["background"] > 1000
+    by_seq: dict[int, list[tuple[int, float]]] = {}
+    for m, seq, sent, _tau, due in out:
+        _, c = fr.corner_of_id(m.arbitration_id, fr.SENSOR_SAMPLE_DELIVERED)
+        j = CORNERS.index(c)
+        a = sh.law.analyses[j]
+        assert a.best_delay_s - 1e-12 <= due - sent <= a.worst_delay_s + 1e-12
+        by_seq.setdefault(seq, []).append((j, due))
+    dues = [due for *_, due in out]
+    assert dues == sorted(dues)  # the shaper's queue stays in due order across corners
+    n = 0
+    for xs in by_seq.values():
+        xs.sort()
+        n += len(xs) > 1
+        assert all(b[1] > a[1] for a, b in zip(xs, xs[1:], strict=False)), xs
+    assert n > 50
