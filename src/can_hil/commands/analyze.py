@@ -285,37 +285,37 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
         d["gamma_source"] = ctrl.gamma_source
         print(jsonsafe.dumps(d, default=float))
         return 0 if r.certified else 1
-    gam = "none" if r.gamma is None else f"{r.gamma:.4f} {GAMMA_UNIT}"
-    net = ctrl.network
     print(
-        "\n".join(
-            [
-                f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
-                f"{list(ctrl.rho_bounds)}, h = {net.h * 1e3:g} ms, tau in "
-                f"[{net.tau_m * 1e3:g}, {net.tau_M * 1e3:g}] ms)",
-                f"method:            sampled (the loop at step {r.dt * 1e3:g} ms: {r.modes} modes, "
-                f"{r.transitions} transitions per rho, trigger branches released / kept)",
-                f"certified:         {'yes' if r.certified else 'no'}, scope: {r.scope}",
-                f"verdict:           {r.message or 'certified'}",
-                f"gamma certified:   {gam} (sum z'z dt <= gamma^2 sum w'w dt from rest, "
-                "road rate held over each step)",
-                f"eps:               {r.eps:.6g} (1)",
-                "rho solved:        "
-                + ", ".join(
-                    f"{c.rho:.4g} ("
-                    + (f"max eig {c.max_eig:.2e}" if c.max_eig is not None else c.status)
-                    + ")"
-                    for c in r.per_rho
-                ),
-                "dense check:       "
-                + (
-                    "n/a"
-                    if r.dense_worst is None
-                    else f"{r.dense_rho} rho, worst max eig {r.dense_worst:.3e} at rho = "
-                    f"{r.dense_worst_rho:.4g} (relative, must be < 0)"
-                ),
-                f"time:              {r.time_s:.1f} s",
-            ]
-        )
+        f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
+        f"{list(ctrl.rho_bounds)}, h = {ctrl.network.h * 1e3:g} ms, tau in "
+        f"[{ctrl.network.tau_m * 1e3:g}, {ctrl.network.tau_M * 1e3:g}] ms)"
     )
+    print("\n".join(describe_sampled(r)))
     return 0 if r.certified else 1
+
+
+def describe_sampled(r: Any) -> list[str]:
+    """Human-readable lines of a `design.sampled.SampledCert` (also used by `design`)."""
+    gam = "none" if r.gamma is None else f"{r.gamma:.4f} {GAMMA_UNIT}"
+    rows = ", ".join(
+        f"{c.rho:.4g} (" + (f"max eig {c.max_eig:.2e}" if c.max_eig is not None else c.status) + ")"
+        for c in r.per_rho
+    )
+    dense = (
+        "n/a"
+        if r.dense_worst is None
+        else f"{r.dense_rho} rho, worst max eig {r.dense_worst:.3e} at rho = "
+        f"{r.dense_worst_rho:.4g} (relative, must be < 0)"
+    )
+    return [
+        f"method:            sampled (the loop at step {r.dt * 1e3:g} ms: {r.modes} modes, "
+        f"{r.transitions} transitions per rho, trigger branches released / kept)",
+        f"certified:         {'yes' if r.certified else 'no'}, scope: {r.scope}",
+        f"verdict:           {r.message or 'certified'}",
+        f"gamma certified:   {gam} (sum z'z dt <= gamma^2 sum w'w dt from rest, "
+        "road rate held over each step)",
+        f"eps:               {r.eps:.6g} (1)",
+        f"rho solved:        {rows}",
+        f"dense check:       {dense}",
+        f"time:              {r.time_s:.1f} s",
+    ]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from typing import Any
 
 import numpy as np
@@ -111,9 +112,10 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     )
     g.add_argument(
         "--cert-method",
-        choices=("wirtinger", "jensen", "none"),
+        choices=("wirtinger", "jensen", "sampled", "none"),
         default="wirtinger",
-        help="certificate run at the end (default wirtinger; none: record 'not certified')",
+        help="certificate run at the end (default wirtinger; sampled: the loop as it runs at "
+        "1 ms, design/sampled.py, minutes; none: record 'not certified')",
     )
     g.add_argument("--rho-grid", type=int, default=5, help="certificate rho grid (default 5)")
     _plant_args(p)
@@ -296,10 +298,13 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
         return 1
     t_design = time.perf_counter() - t0
     cert = None
+    from dataclasses import replace
+
+    if a.cert_method == "sampled":
+        return _finish_sampled(a, ctrl, log, t0, t_design, say)
     if a.cert_method != "none":
         say(f"certificate: {a.cert_method}, rho grid {a.rho_grid} + dense re-check 201 ...")
         cert = certify(ctrl, rho_grid=a.rho_grid, method=a.cert_method, solver=a.solver or "IPM")
-    from dataclasses import replace
 
     if cert is not None and cert.certified:
         src = f"design.certify {cert.method}, scope {cert.scope}"
@@ -337,6 +342,61 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
         return 0
     lines = [f"objective:         comfort (Wk-weighted H2), {len(log['rounds'])} round(s)"]
     lines += describe_certificate(cert) if cert is not None else ["certified:         not run"]
+    lines += [
+        f"design time:       {t_design:.2f} s (H2 + reduction + limit checks), "
+        f"{total:.2f} s with the certificate",
+        f"written:           {a.out}" if a.out else "written:           (no --out)",
+    ]
+    print("\n".join(lines))
+    return 0
+
+
+def _finish_sampled(
+    a: argparse.Namespace, ctrl: Any, log: dict[str, Any], t0: float, t_design: float, say: Any
+) -> int:
+    """The comfort design's end with the sampled certificate (design/sampled.py)."""
+    from dataclasses import replace
+
+    from can_hil.commands.analyze import describe_sampled
+    from can_hil.design.sampled import certify_sampled
+
+    say(f"certificate: sampled, rho grid {a.rho_grid} + dense check 41 ...")
+    cert = certify_sampled(ctrl, rho_grid=a.rho_grid, progress=say)
+    interval = cert.certified and cert.scope.startswith("interval")
+    if interval:
+        ctrl = replace(ctrl, gamma=cert.gamma, gamma_source=f"design.sampled, scope {cert.scope}")
+    ctrl.extra["certificate"] = {
+        "method": "sampled",
+        "scope": cert.scope if interval else "not certified",
+        "gamma": cert.gamma if interval else None,
+        "message": cert.message,
+        "dt_s": cert.dt,
+        "eps": cert.eps,
+        "rho": [c.rho for c in cert.per_rho],
+        "dense_worst": cert.dense_worst,
+        "time_s": cert.time_s,
+    }
+    total = time.perf_counter() - t0
+    if a.out:
+        ctrl.save(a.out)
+    if a.json:
+        print(
+            json.dumps(
+                {
+                    "status": "ok",
+                    "out": a.out,
+                    "certificate": ctrl.extra["certificate"],
+                    "design_time_s": t_design,
+                    "total_time_s": total,
+                    "rounds": log["rounds"],
+                    "controller_sha256": ctrl.sha256(),
+                },
+                default=float,
+            )
+        )
+        return 0
+    lines = [f"objective:         comfort (Wk-weighted H2), {len(log['rounds'])} round(s)"]
+    lines += describe_sampled(cert)
     lines += [
         f"design time:       {t_design:.2f} s (H2 + reduction + limit checks), "
         f"{total:.2f} s with the certificate",

@@ -234,9 +234,18 @@ def certify_common(
     Omega: np.ndarray | None = None,
     dt: float = 0.001,
     verbose: bool = False,
+    gamma: float | None = None,
+    affine: bool = False,
 ) -> list[RhoCert]:
     """One storage function (P per mode) and one gamma for every rho in `rhos` (an
-    S-procedure multiplier per transition and rho); each rho re-checked in SI."""
+    S-procedure multiplier per transition and rho); each rho re-checked in SI.
+
+    gamma None: minimize gamma.  gamma given: maximize the margin t of every LMI at that
+    gamma with t I <= P <= I (compact, better conditioned; the certificate is then
+    robust to the re-check and to rho between the points).
+    affine: P = P0 + (rho - rho_c) P1 per mode (rho_c the points' mean) instead of one P:
+    a rho-dependent storage function, exact for frozen rho; `dense_check` evaluates it at
+    the rho it checks."""
     import cvxpy as cp
 
     t0 = time.perf_counter()
@@ -260,22 +269,50 @@ def certify_common(
     def dim(d: int) -> int:
         return nt + ny * (d + 1)
 
-    def S(d: int) -> np.ndarray:
-        return np.diag(np.concatenate([s[: dim(d)], [1.0]]))
+    Tth = np.diag(s[:nt])
 
-    P = {m: cp.Variable((dim(m[1]), dim(m[1])), symmetric=True) for m in modes}
-    g2 = cp.Variable(nonneg=True)
-    cons = [P[m] >> 1e-6 * np.eye(dim(m[1])) for m in modes]
+    def T(d: int) -> np.ndarray:  # zeta = T zeta_s
+        out = np.diag(s[: dim(d)])
+        out[:nt, :nt] = Tth
+        return out
+
+    Tinv = {d: np.linalg.inv(T(d)) for d in {m[1] for m in modes}}
+
+    def S(d: int) -> np.ndarray:
+        out = np.eye(dim(d) + 1)
+        out[:-1, :-1] = T(d)
+        return out
+
+    P0 = {m: cp.Variable((dim(m[1]), dim(m[1])), symmetric=True) for m in modes}
+    P1 = {m: cp.Variable((dim(m[1]), dim(m[1])), symmetric=True) for m in modes} if affine else {}
+    rc = float(np.mean(rhos))
+
+    def Pat(r: float) -> dict[Mode, Any]:
+        return {m: P0[m] + (r - rc) * P1[m] for m in modes} if affine else P0
+
+    cons = []
+    if gamma is None:
+        g2: Any = cp.Variable(nonneg=True)
+        tm: Any = 1e-6
+    else:
+        g2 = (gamma / g0) ** 2
+        tm = cp.Variable()
+    for r in rhos if affine else rhos[:1]:
+        Pr = Pat(r)
+        cons += [Pr[m] >> tm * np.eye(dim(m[1])) for m in modes]
+        if gamma is not None:
+            cons += [Pr[m] << np.eye(dim(m[1])) for m in modes]
     lams: list[list[tuple[Any, float]]] = []
     all_trs = []
-    for L in loops:
+    for r, L in zip(rhos, loops, strict=True):
+        P = Pat(r)
         trs = transitions(L, N, dm, dM, eps, Oms)
         all_trs.append(trs)
         lams.append([])
         for tr in trs:
             na = dim(tr.a[1])
             Sa = S(tr.a[1])  # scaled coordinates: zeta = Sa zeta_s
-            F = np.diag(1.0 / s[: dim(tr.b[1])]) @ tr.F @ Sa
+            F = Tinv[tr.b[1]] @ tr.F @ Sa
             Z = tr.Z @ Sa / g0
             nin = na + 1
             E = np.zeros((na, nin))
@@ -285,32 +322,34 @@ def certify_common(
             expr = F.T @ P[tr.b] @ F - E.T @ P[tr.a] @ E + Z.T @ Z - g2 * W
             if tr.q is not None:
                 lam = cp.Variable(nonneg=True)
-                qs = Sa @ tr.q @ Sa
+                qs = Sa.T @ tr.q @ Sa
                 qn = max(np.abs(qs).max(), 1e-300)
                 lams[-1].append((lam, qn))
                 expr = expr + lam * (qs / qn)
-            cons.append((expr + expr.T) / 2 << -1e-6 * np.eye(nin))
-    prob = cp.Problem(cp.Minimize(g2), cons)
+            cons.append((expr + expr.T) / 2 << -tm * np.eye(nin))
+    prob = cp.Problem(cp.Minimize(g2) if gamma is None else cp.Maximize(tm), cons)
     el = lambda: time.perf_counter() - t0  # noqa: E731
     try:
         prob.solve(solver="CLARABEL", verbose=verbose)  # faer: ~5x qdldl here (measured)
     except cp.error.SolverError as e:  # pragma: no cover - solver failure is reported
         return [RhoCert(r, False, None, f"solver error: {e}", None, None, el()) for r in rhos]
     st = str(prob.status)
-    if g2.value is None or st not in ("optimal", "optimal_inaccurate"):
+    if st not in ("optimal", "optimal_inaccurate") or any(P0[m].value is None for m in modes):
         return [RhoCert(r, False, None, st, None, None, el()) for r in rhos]
-    Pv = {
-        m: g0**2
-        * (np.diag(1 / s[: dim(m[1])]) @ np.asarray(P[m].value) @ np.diag(1 / s[: dim(m[1])]))
-        for m in modes
-    }
-    gam = g0 * math.sqrt(float(g2.value))
+
+    def si(V: Any, m: Mode) -> np.ndarray:
+        return g0**2 * (Tinv[m[1]].T @ np.asarray(V.value) @ Tinv[m[1]])
+
+    Pv = {m: si(P0[m], m) for m in modes}
+    Pv1 = {m: si(P1[m], m) for m in modes} if affine else {}
+    gam = g0 * math.sqrt(float(g2.value if gamma is None else g2))
     out = []
     for r, trs, lr in zip(rhos, all_trs, lams, strict=True):
         lv = [g0**2 * float(max(x.value, 0.0)) / qn for x, qn in lr]  # multiplies q in SI
-        worst, minp = recheck(trs, Pv, lv, gam, modes)
+        Pr = {m: Pv[m] + (r - rc) * Pv1[m] for m in modes} if affine else Pv
+        worst, minp = recheck(trs, Pr, lv, gam, modes)
         ok = worst < 0 and minp > 0
-        out.append(RhoCert(float(r), ok, gam if ok else None, st, worst, minp, el(), Pv, lv))
+        out.append(RhoCert(float(r), ok, gam if ok else None, st, worst, minp, el(), Pr, lv))
     return out
 
 
@@ -363,6 +402,7 @@ class SampledCert:
     transitions: int
     time_s: float
     message: str = ""
+    pieces: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -382,6 +422,7 @@ class SampledCert:
             "transitions": self.transitions,
             "time_s": self.time_s,
             "message": self.message,
+            "pieces": self.pieces,
         }
 
 
@@ -417,7 +458,6 @@ def dense_check(
     Om = np.asarray(ctrl.trigger.Omega, dtype=float)
     Om = Om / np.trace(Om)
     gr = [c.rho for c in grid]
-    P = grid[0].P
     gamma = max(c.gamma for c in grid if c.gamma is not None)
     worst, wr = -math.inf, None
     for r in rhos:
@@ -425,6 +465,7 @@ def dense_check(
         i = max(j - 1, 0)
         a = 0.0 if gr[j] == gr[i] else (float(r) - gr[i]) / (gr[j] - gr[i])
         lam = [(1 - a) * x + a * y for x, y in zip(grid[i].lam, grid[j].lam, strict=True)]
+        P = {m: (1 - a) * grid[i].P[m] + a * grid[j].P[m] for m in modes}
         trs = transitions(step_loop(ctrl, plant, float(r), dt), N, dm, dM, eps, Om)
         it = iter(lam)
         for tr in trs:
@@ -442,15 +483,19 @@ def certify_sampled(
     plant: QuarterCar | None = None,
     rho_grid: int | Sequence[float] = 5,
     eps: float | None = None,
-    dense: int = 41,
+    dense: int = 11,
     dt: float = 0.001,
     progress: Callable[[str], None] | None = None,
     refine: int = 2,
+    gamma: float | None = None,
 ) -> SampledCert:
-    """The sampled certificate with one storage function for every rho of the grid
-    (vertices included), then the dense check between the grid points (`dense_check`);
-    where that fails, the worst rho joins the grid and the solve is repeated (`refine`
-    times at most)."""
+    """The sampled certificate over [rho_min, rho_max] in pieces: the grid's neighbouring
+    points bound each piece; one storage function is solved for both ends of a piece and
+    checked at `dense` rho inside it (`dense_check`).  A piece that fails either is split
+    in two (at most `refine` times along any path).  Every constant rho of the range is
+    then covered by a certificate solved at its piece's ends and checked densely between.
+    gamma None: each piece minimizes gamma; a number: each piece maximizes its margin at
+    that gamma (`certify_common`; robust on long steps where the minimum is ill-posed)."""
     plant = plant or QuarterCar()
     say = progress or (lambda m: None)
     t0 = time.perf_counter()
@@ -467,89 +512,80 @@ def certify_sampled(
     net = ctrl.network
     N, dm, dM = round(net.h / dt), round(net.tau_m / dt), round(net.tau_M / dt)
     modes, trans = automaton(N, dm, dM)
-    for attempt in range(refine + 1):
-        out = _attempt(ctrl, plant, rhos, e, dense, dt, say, t0, modes, trans)
-        if out.certified and out.scope.startswith("interval") or not out.certified:
-            return out
-        if attempt < refine and out.dense_worst_rho is not None:
-            rhos = sorted(set(rhos) | {out.dense_worst_rho})
-    return out
-
-
-def _attempt(
-    ctrl: Controller,
-    plant: QuarterCar,
-    rhos: list[float],
-    e: float,
-    dense: int,
-    dt: float,
-    say: Callable[[str], None],
-    t0: float,
-    modes: list[Mode],
-    trans: list[tuple[Mode, Mode]],
-) -> SampledCert:
-    lo, hi = ctrl.rho_bounds
     say(
         f"  sampled certificate: dt {dt * 1e3:g} ms, {len(modes)} modes, {len(trans)} "
-        f"transitions per rho, rho grid {[round(r, 4) for r in rhos]} (one solve)"
+        f"transitions per rho; pieces {[round(r, 4) for r in rhos]}, dense {dense} per piece"
     )
-    res = certify_common(ctrl, plant, rhos, e, None, dt)
-    for c in res:
-        say(
-            f"  rho {c.rho:.4g}: "
-            + (f"gamma {c.gamma:.4f}" if c.certified else f"not certified ({c.status})")
-            + (f", worst LMI eig {c.max_eig:.2e}" if c.max_eig is not None else "")
+    todo = [(rhos[i], rhos[i + 1], 0) for i in range(len(rhos) - 1)]
+    done: list[RhoCert] = []
+    pieces: list[dict[str, Any]] = []
+    while todo:
+        a, b, depth = todo.pop(0)
+        ts = time.perf_counter()
+        res = certify_common(
+            ctrl, plant, [a, 0.5 * (a + b), b], e, None, dt, gamma=gamma, affine=True
         )
-    say(f"  solved in {time.perf_counter() - t0:.1f} s")
-
-    def done(
-        ok: bool, scope: str, gam: float | None, dw: float | None, dr: float | None, msg: str
-    ) -> SampledCert:
+        ok = all(c.certified for c in res)
+        worst, wr = (None, None)
+        if ok and dense > 0:
+            worst, wr = dense_check(
+                ctrl, plant, res, [float(r) for r in np.linspace(a, b, dense + 2)[1:-1]], e, dt
+            )
+        good = ok and (worst is None or worst < 0)
+        say(
+            f"  piece [{a:.4g}, {b:.4g}]: "
+            + (f"gamma {res[0].gamma:.4f}" if ok else f"no common certificate ({res[0].status})")
+            + ("" if worst is None else f", dense worst {worst:.2e} at rho {wr:.4g}")
+            + f" ({time.perf_counter() - ts:.0f} s)"
+        )
+        if good:
+            done += res
+            pieces.append({"rho": [a, b], "gamma": res[0].gamma, "dense_worst": worst})
+            continue
+        if depth < refine:
+            m = 0.5 * (a + b)
+            todo[:0] = [(a, m, depth + 1), (m, b, depth + 1)]
+            continue
+        msg = (
+            f"no certificate on [{a:.6g}, {b:.6g}] ({res[0].status})"
+            if not ok
+            else f"dense check fails at rho = {wr:.4g} (max eig {worst:.2e})"
+        )
         return SampledCert(
-            ok,
-            scope,
-            gam,
+            False,
+            "not certified",
+            None,
             e,
             dt,
-            res,
+            done + res,
             dense,
-            dw,
-            dr,
+            worst,
+            wr,
             len(modes),
             len(trans),
             time.perf_counter() - t0,
             msg,
+            pieces,
         )
-
-    bad = [c for c in res if not c.certified]
-    if bad:
-        return done(
-            False,
-            "not certified",
-            None,
-            None,
-            None,
-            f"no common certificate on the grid (rho = {bad[0].rho:.6g}: {bad[0].status})",
-        )
-    gam = max(c.gamma for c in res if c.gamma is not None)
-    if dense <= 0:
-        return done(True, "grid points only", gam, None, None, "no dense check")
-    worst, wr = dense_check(ctrl, plant, res, [float(r) for r in np.linspace(lo, hi, dense)], e, dt)
-    say(f"  dense check at {dense} rho: worst LMI eig {worst:.2e} at rho = {wr:.4g}")
-    if worst < 0:
-        return done(
-            True,
-            f"interval (common certificate, grid {len(rhos)} + dense check {dense})",
-            gam,
-            worst,
-            wr,
-            "",
-        )
-    return done(
+    gam = max(p["gamma"] for p in pieces)
+    dw = [p["dense_worst"] for p in pieces if p["dense_worst"] is not None]
+    scope = (
+        f"interval (piecewise: {len(pieces)} pieces, each a storage function affine in rho "
+        f"solved at its ends and middle + dense check {dense} inside)"
+    )
+    return SampledCert(
         True,
-        "grid points only",
+        scope,
         gam,
-        worst,
-        wr,
-        f"dense check fails at rho = {wr:.4g} (max eig {worst:.2e})",
+        e,
+        dt,
+        done,
+        dense,
+        max(dw) if dw else None,
+        None,
+        len(modes),
+        len(trans),
+        time.perf_counter() - t0,
+        "",
+        pieces,
     )
