@@ -24,9 +24,9 @@ relative (floating-point summation order differs; tests/test_batch.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.signal import sosfilt
 
 from can_hil.control.controller import Controller, check_network, check_trigger
 from can_hil.control.delay import arrival_steps, draw_delays, grid_bounds
@@ -36,7 +36,6 @@ from can_hil.control.history import (
     read_state,
     ring_length,
     ring_slot,
-    starts_piece,
 )
 from can_hil.control.trigger import releases
 from can_hil.errors import InputError
@@ -116,25 +115,34 @@ def simulate_batch(
     roads, r_inv = _unique([sc.road for sc in scenarios])
     profiles = [scenarios[int(np.argmax(f_inv == j))].fault() for j in range(len(faults))]
 
-    acc = _Accumulators(B, dt)
+    chunk = max(1, min(chunk, n_steps))
+    acc = _Accumulators(B, dt, chunk)
     loop = None if ctrl is None else _Loop(scenarios, ctrl, plant, n_steps)
+    # every per-chunk array is allocated once: a worker's allocator (Dask sets
+    # MALLOC_TRIM_THRESHOLD_) would otherwise map and fault in fresh pages each chunk
+    X = np.empty((chunk, 4, B))
+    UF = np.zeros((chunk, B))
+    rho, a1, w = np.empty((chunk, B)), np.empty((chunk, B)), np.empty((chunk + 1, B))
     x = np.zeros((4, B))
     for c0 in range(0, n_steps, chunk):
-        c1 = min(c0 + chunk, n_steps)
-        t = np.arange(c0, c1 + 1) * dt
-        rho = np.stack([np.asarray(p(t[:-1]), dtype=float) for p in profiles], axis=1)[:, f_inv]
-        w = np.stack([np.asarray(r.w(t), dtype=float) for r in roads], axis=1)
-        wr = w[:, r_inv]  # (n + 1, B) road rates, m/s
+        n = min(chunk, n_steps - c0)
+        t = np.arange(c0, c0 + n + 1) * dt
+        rho_u = np.stack([np.asarray(p(t[:-1]), dtype=float) for p in profiles], axis=1)
+        np.take(rho_u, f_inv, axis=1, out=rho[:n], mode="clip")  # "raise" buffers
+        w_u = np.stack([np.asarray(r.w(t), dtype=float) for r in roads], axis=1)
+        np.take(w_u, r_inv, axis=1, out=w[: n + 1], mode="clip")  # road rates, m/s
         if loop is None:
-            road = wr[:-1, None, :] * plant.Gw0[:, None] + wr[1:, None, :] * plant.Gw1[:, None]
-            X = np.empty((c1 - c0, 4, B))
-            for kk in range(c1 - c0):
+            road = w[:n, None, :] * plant.Gw0[:, None] + w[1 : n + 1, None, :] * plant.Gw1[:, None]
+            for kk in range(n):
                 X[kk] = x
                 x = plant.Phi @ x + road[kk]
-            UF = np.zeros((c1 - c0, B))
         else:
-            X, UF = loop.run_chunk(c0, rho, wr)
-        acc.add(X, UF, plant, sc0)
+            # vertex weights per fault profile (n, profiles, vertices); each loop's are its
+            # profile's (elementwise in rho: the same numbers), a1 those of vertex 0
+            W_u = np.ascontiguousarray(loop.ctrl.weights(rho_u).transpose(0, 2, 1))
+            np.take(W_u[:, 0], f_inv, axis=1, out=a1[:n], mode="clip")
+            loop.run_chunk(c0, rho[:n], a1[:n], W_u, f_inv, w[: n + 1], X[:n], UF[:n])
+        acc.add(X[:n], UF[:n], plant, sc0)
     sampled = np.zeros(B, dtype=np.int64) if loop is None else loop.sampled
     transmitted = np.zeros(B, dtype=np.int64) if loop is None else loop.npk
     missing = np.zeros(B, dtype=np.int64) if loop is None else loop.missing
@@ -143,14 +151,53 @@ def simulate_batch(
     )
 
 
+def _sos_run(sos: np.ndarray, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Second-order sections in transposed direct form II (the recursion of
+    scipy.signal.sosfilt) over the columns of x (n, m); z (sections, 2, m) in place."""
+    y = np.empty_like(x)
+    for k in range(x.shape[0]):
+        cur = x[k]
+        for j, (b0, b1, b2, _, a1, a2) in enumerate(sos):
+            new = b0 * cur + z[j, 0]
+            z[j, 0] = b1 * cur - a1 * new + z[j, 1]
+            z[j, 1] = b2 * cur - a2 * new
+            cur = new
+        y[k] = cur
+    return y
+
+
+@lru_cache(maxsize=8)
+def _wk_chunk(dt: float, n: int) -> np.ndarray:
+    """The Wk filter (sim.wk.wk_discrete(dt)) over n steps as one linear map:
+    [a_w[0..n-1]; z_end] = F @ [a[0..n-1]; z_0], z the sections' states (2 per section).
+
+    Its columns are the filter's responses to a unit impulse at each step and to a
+    unit initial state, so a chunk is one matrix product over the whole batch."""
+    sos = wk_discrete(dt)
+    nz = 2 * sos.shape[0]
+    x = np.zeros((n, n + nz))
+    x[:, :n] = np.eye(n)
+    z = np.zeros((nz, n + nz))
+    z[:, n:] = np.eye(nz)
+    z = z.reshape(sos.shape[0], 2, n + nz)
+    y = _sos_run(sos, x, z)
+    F = np.vstack([y, z.reshape(nz, n + nz)])
+    F.setflags(write=False)
+    return F
+
+
 class _Accumulators:
     """Running sums and maxima of the metrics over chunks of steps."""
 
-    def __init__(self, B: int, dt: float) -> None:
-        # the Wk filter runs through the chunks with its state carried (zi), from rest,
-        # so a_w equals the single run's sim.wk.aw_rms over the whole record
-        self.wk_sos = wk_discrete(dt)
-        self.wk_zi = np.zeros((self.wk_sos.shape[0], 2, B))
+    def __init__(self, B: int, dt: float, chunk: int) -> None:
+        # the Wk filter runs through the chunks with its state carried, from rest, so
+        # a_w equals the single run's sim.wk.aw_rms over the whole record (to rounding):
+        # ain = [accel of the chunk; filter state], aout = [a_w of the chunk; next state]
+        self.dt = dt
+        self.nz = nz = 2 * wk_discrete(dt).shape[0]
+        self.ain = np.zeros((chunk + nz, B))
+        self.aout = np.empty((chunk + nz, B))
+        self.tmp = np.empty((chunk, B))
         self.ss_aw = np.zeros(B)
         self.ss_acc = np.zeros(B)
         self.ss_uf = np.zeros(B)
@@ -161,20 +208,29 @@ class _Accumulators:
 
     def add(self, X: np.ndarray, UF: np.ndarray, plant, sc: Scenario) -> None:
         """X: states x[k] (n, 4, B); UF: delivered forces (n, B)."""
+        n, nz = UF.shape[0], self.nz
         c = plant.C1[0]
-        accel = plant.D1[0] * UF
+        ain = self.ain[: n + nz]
+        if n < self.ain.shape[0] - nz:  # a shorter last chunk: the state follows the accel
+            ain[n:] = self.ain[-nz:]
+        accel, tmp = ain[:n], self.tmp[:n]
+        np.multiply(UF, plant.D1[0], out=accel)
         for j in range(4):  # C1[0] @ x[k] as four axpys: no transposed copy of X
-            accel += c[j] * X[:, j]
+            np.multiply(X[:, j], c[j], out=tmp)
+            accel += tmp
         self.ss_acc += np.einsum("kb,kb->b", accel, accel)
-        aw, self.wk_zi = sosfilt(self.wk_sos, accel, axis=0, zi=self.wk_zi)
+        aout = self.aout[: n + nz]
+        np.matmul(_wk_chunk(self.dt, n), ain, out=aout)
+        self.ain[-nz:] = aout[n:]  # the filter state for the next chunk
+        aw = aout[:n]
         self.ss_aw += np.einsum("kb,kb->b", aw, aw)
         self.ss_uf += np.einsum("kb,kb->b", UF, UF)
-        np.maximum(self.pk_acc, np.abs(accel).max(axis=0), out=self.pk_acc)
-        np.maximum(self.pk_uf, np.abs(UF).max(axis=0), out=self.pk_uf)
-        np.maximum(self.pk_defl, np.abs(X[:, 0]).max(axis=0), out=self.pk_defl)
+        np.maximum(self.pk_acc, np.abs(accel, out=tmp).max(axis=0), out=self.pk_acc)
+        np.maximum(self.pk_uf, np.abs(UF, out=tmp).max(axis=0), out=self.pk_uf)
+        np.maximum(self.pk_defl, np.abs(X[:, 0], out=tmp).max(axis=0), out=self.pk_defl)
         p = sc.plant
         # max |kt x1 / ((ms + mu) g)| = kt / ((ms + mu) g) max |x1| (a positive scale)
-        tyre = (p.kt / ((p.ms + p.mu) * G)) * np.abs(X[:, 1]).max(axis=0)
+        tyre = (p.kt / ((p.ms + p.mu) * G)) * np.abs(X[:, 1], out=tmp).max(axis=0)
         np.maximum(self.pk_tyre, tyre, out=self.pk_tyre)
 
     def result(self, name, n_steps, sampled, transmitted, missing) -> BatchResult:
@@ -256,32 +312,44 @@ class _Loop:
         self.lo, self.hi = np.array(lo), np.array(hi)
         self.draws = np.array(draws)
         self.last_arr = np.full(B, -np.inf)
-        # packets in flight, by arrival step: [(loops, sample index, y (ny, len(loops))), ...]
-        self.due: dict[int, list[tuple[np.ndarray, int, np.ndarray]]] = {}
+        self.n_steps = n_steps
+        # packets in flight, in sending order: loop, arrival step, sample index, y (n, ny).
+        # A packet that arrives in the same step as the loop's next one is dropped when
+        # that one is sent: of the packets delivered in one step the ZOH holds the last
+        # (as sim.simulate), so it never shows.
+        self.p_loop = np.zeros(0, dtype=np.int64)
+        self.p_arr = np.zeros(0, dtype=np.int64)
+        self.p_seq = np.zeros(0, dtype=np.int64)
+        self.p_y = np.zeros((0, ny))
         # trigger registers
         self.last = np.zeros((B, ny))
         self.has_last = np.zeros(B, dtype=bool)
-        # ZOH + eq. 12 history; phase[r, b]: loop b starts its pieces at steps k = r (mod sps)
+        # ZOH + eq. 12 history: each loop's last delivered packet (i_k, arrival step k_arr)
+        # and the ring of controller states at the sampling instants, ring[slot, loop]
         self.L = L = ring_length(h, max(tauM))
-        self.ring = np.zeros((L * B, nc))  # slot-major: row slot * B + b
+        self.ring = np.zeros((L, B, nc))
         self.tags = np.full((L, B), -1, dtype=np.int64)
         self.i_k = np.full(B, -1, dtype=np.int64)
         self.k_arr = np.zeros(B, dtype=np.int64)
-        self.phase = np.zeros((sps, B), dtype=bool)
-        self.phase_any: np.ndarray = np.zeros(sps, dtype=bool)
-        self.residues = np.arange(sps)[:, None]
         self.rows = np.arange(B)
-        self.next_xd = np.zeros((nc, B))
-        self.next_missing = np.zeros(0, dtype=np.int64)
+        self.kk = np.arange(sps)[:, None]
+        # the current sampling period, decided at its start (_period): the arrivals by
+        # step {k: (loops, [xd; yt] (nc + ny, loops))}, and by r = k - k0 the loops that
+        # start a piece after an earlier packet, with its delayed state [(loops, xd)]
+        self.arrivals: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.pieces: list[tuple[np.ndarray, np.ndarray]] = []
+        self.first = np.zeros(B, dtype=np.int64)
+        self.steps = np.arange(sps + 1)
         self.sampled = np.zeros(B, dtype=np.int64)
         self.npk = np.zeros(B, dtype=np.int64)
         self.missing = np.zeros(B, dtype=np.int64)
 
     def _sample(self, k: int, rho_k: np.ndarray, W_k: np.ndarray) -> None:
+        """Sampling instant k: record xt, offer y to the trigger, send the released packets."""
         s, i = self.s, k // self.sps
         xt = s[self.ixt : self.ixd]
         slot = ring_slot(i, self.L)
-        self.ring[slot * self.B : (slot + 1) * self.B] = xt.T
+        self.ring[slot] = xt.T
         self.tags[slot] = i
         if not i * self.h < self.limit:
             return
@@ -295,79 +363,118 @@ class _Loop:
         self.has_last[idx] = True
         tau = self.draws[idx, self.npk[idx]]
         self.npk[idx] += 1
-        arr = arrival_steps(k, tau, self.dt, self.lo[idx], self.hi[idx], self.last_arr[idx])
+        prev = self.last_arr[idx]
+        arr = arrival_steps(k, tau, self.dt, self.lo[idx], self.hi[idx], prev)
         self.last_arr[idx] = arr
-        steps, inv = np.unique(arr.astype(np.int64), return_inverse=True)
-        for j, a in enumerate(steps.tolist()):
-            sel = idx[inv == j]
-            self.due.setdefault(a, []).append((sel, i, y[sel].T.copy()))
+        arr = arr.astype(np.int64)
+        same = arr == prev  # the loop's previous packet arrives in the same step: drop it
+        if same.any():
+            drop = np.zeros(self.B, dtype=bool)
+            drop[idx[same]] = True
+            keep = np.logical_not(drop[self.p_loop] & (self.p_arr == self.last_arr[self.p_loop]))
+            self._keep(keep)
+        self.p_loop = np.concatenate((self.p_loop, idx))
+        self.p_arr = np.concatenate((self.p_arr, arr))
+        self.p_seq = np.concatenate((self.p_seq, np.full(idx.size, i, dtype=np.int64)))
+        self.p_y = np.concatenate((self.p_y, y[idx]))
 
-    def _deliver(self, k: int) -> None:
-        """Deliver every packet due at k, in sending order (the last one is held).
+    def _keep(self, keep: np.ndarray) -> None:
+        self.p_loop, self.p_arr = self.p_loop[keep], self.p_arr[keep]
+        self.p_seq, self.p_y = self.p_seq[keep], self.p_y[keep]
 
-        An arrival starts a piece (j = 1): its delayed state is read at once."""
-        for loops, seq, y in self.due.pop(k, ()):
-            self.i_k[loops] = seq
-            self.k_arr[loops] = k
-            self.s[self.iyt : self.iw, loops] = y
-            # phase rows r of these loops: the steps k' = r (mod sps) that start a piece
-            self.phase[:, loops] = starts_piece(self.residues, k, self.sps)
-            self._read(loops, k)
-        self.phase_any = np.asarray(self.phase.any(axis=1))
+    def _period(self, k0: int) -> None:
+        """At sampling instant k0 (after _sample): decide the period k0 .. k0 + sps - 1.
 
-    def _read(self, p: np.ndarray, k: int) -> None:
-        """xt(t - eta) of eq. 12 at step k into the delayed-state rows of loops p."""
-        d = delayed_sample_index(self.i_k[p], self.k_arr[p], k, self.sps)
-        f = ring_slot(d, self.L) * self.B + p  # flat (slot, loop) index of ring and tags
-        usable, missing = read_state(d, self.tags.ravel()[f], 0)
-        self.s[self.ixd : self.iyt, p] = np.where(usable, self.ring[f].T, 0.0)
-        self.missing[p] += missing
+        Per step k, as sim.simulate: deliver the packets due at k (the last one is held;
+        its arrival starts piece j = 1 of eq. 12, whose delayed state is read at once),
+        else, if k starts a piece after the last arrival, read its delayed state.  Each
+        packet arriving in the period was sent at or before k0 and each state a piece
+        reads was recorded at or before k0, so all of it is gathered now, vectorized
+        over the loops; run_chunk switches the values in at their steps."""
+        sps, L = self.sps, self.L
+        # the piece the last packet delivered before k0 starts in this period: at k0 + kp,
+        # where starts_piece(k0 + kp, k_arr, sps) holds (k0 is a multiple of sps)
+        kp = self.k_arr % sps
+        d = delayed_sample_index(self.i_k, self.k_arr, k0 + kp, sps)
+        slot = ring_slot(d, L)
+        usable, missing = read_state(d, self.tags[slot, self.rows], 0)
+        fires = self.i_k >= 0
+        # the packets that arrive in the period (and before the run ends)
+        due = self.p_arr < min(k0 + sps, self.n_steps)
+        self.arrivals.clear()
+        if due.any():
+            loop, arr, seq, y = self.p_loop[due], self.p_arr[due], self.p_seq[due], self.p_y[due]
+            self._keep(np.logical_not(due))
+            d_a = delayed_sample_index(seq, arr, arr, sps)  # = seq: the arrival's own piece
+            slot_a = ring_slot(d_a, L)
+            usable_a, missing_a = read_state(d_a, self.tags[slot_a, loop], 0)
+            np.add.at(self.missing, loop, missing_a)  # one read per loop and step
+            # by step (sending order within a step: one packet per loop and step)
+            order = np.argsort(arr, kind="stable")
+            arr_o, loop_o = arr[order], loop[order]
+            z = np.empty((self.nc + self.ny, loop.size))  # [xd; yt] of each arrival
+            xd_a = self.ring[slot_a[order], loop_o]
+            if not usable_a.all():
+                xd_a[np.logical_not(usable_a[order])] = 0.0
+            z[: self.nc] = xd_a.T
+            z[self.nc :] = y[order].T
+            bounds = (np.flatnonzero(arr_o[1:] != arr_o[:-1]) + 1).tolist()
+            for a, b in zip([0, *bounds], [*bounds, arr.size], strict=True):
+                self.arrivals[int(arr_o[a])] = (loop_o[a:b], z[:, a:b])
+            # the registers after the period: each loop's last arrival, the latest in
+            # both sample index and step (in order, one per step)
+            np.maximum.at(self.i_k, loop, seq)
+            np.maximum.at(self.k_arr, loop, arr)
+            # the old piece starts only if no packet arrived before (or at) its step
+            first = self.first
+            first.fill(sps)
+            np.minimum.at(first, loop, arr - k0)
+            fires &= kp < first
+        # by step: the loops whose piece starts there and its state (the ring holds them)
+        on = np.flatnonzero(fires)
+        on = on[np.argsort(kp[on], kind="stable")]
+        xd = self.ring[slot[on], on]  # (loops, nc)
+        if not usable.all():
+            xd[np.logical_not(usable[on])] = 0.0
+            self.missing[on] += missing[on] & (k0 + kp[on] < self.n_steps)
+        xd = np.ascontiguousarray(xd.T)
+        cut = np.searchsorted(kp[on], self.steps).tolist()
+        self.pieces = [(on[a:b], xd[:, a:b]) for a, b in zip(cut[:-1], cut[1:], strict=True)]
 
-    def _next_pieces(self, k0: int) -> None:
-        """At a sampling instant k0: the delayed state of every loop's piece in [k0, k0 + sps).
-
-        Each loop with a packet starts exactly one piece in the period (at its phase
-        step) unless an arrival comes first; the state it reads was recorded at or
-        before k0, so it is gathered now for all loops and switched in per step."""
-        has = self.i_k >= 0
-        k_piece = k0 + (self.k_arr - k0) % self.sps
-        d = delayed_sample_index(self.i_k, self.k_arr, k_piece, self.sps)
-        f = ring_slot(d, self.L) * self.B + self.rows
-        usable, missing = read_state(d, self.tags.ravel()[f], 0)
-        np.copyto(self.next_xd, np.where(usable, self.ring[f].T, 0.0))
-        self.next_missing = np.flatnonzero(missing & has)
-
-    def _new_pieces(self, k: int) -> None:
-        r = k % self.sps
-        if not self.phase_any[r]:  # no loop starts a piece at this residue
-            return
-        np.copyto(self.s[self.ixd : self.iyt], self.next_xd, where=self.phase[r])
-        if self.next_missing.size:
-            m = self.next_missing[self.phase[r, self.next_missing]]
-            self.missing[m] += 1
-
-    def run_chunk(self, c0: int, rho: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Advance steps c0 .. c0 + n - 1 for rho (n, B) and road rates w (n + 1, B) m/s.
-
-        Returns x[k] (n, 4, B) and uf[k] = rho u (n, B) of those steps."""
-        n, B, nc, nv = rho.shape[0], self.B, self.nc, self.nv
-        W = np.ascontiguousarray(self.ctrl.weights(rho).transpose(0, 2, 1))  # (n, nv, B)
-        X = np.empty((n, 4, B))
-        UF = np.empty((n, B))
-        s, M, P, sps = self.s, self.M, self.P, self.sps
+    def run_chunk(
+        self,
+        c0: int,
+        rho: np.ndarray,
+        a1: np.ndarray,
+        W_u: np.ndarray,
+        f_inv: np.ndarray,
+        w: np.ndarray,
+        X: np.ndarray,
+        UF: np.ndarray,
+    ) -> None:
+        """Advance steps c0 .. c0 + n - 1 for rho (n, B), vertex weights W_u[k, :, f_inv]
+        (a1 = those of vertex 0, (n, B)) and road rates w (n + 1, B) m/s; into X the
+        states x[k] (n, 4, B), into UF the delivered forces uf[k] = rho u (n, B)."""
+        n, nc, nv, sps = rho.shape[0], self.nc, self.nv, self.sps
+        s, M, P = self.s, self.M, self.P
         Gu = self.plant.Gu[:, None]
         x, xt = s[:4], s[self.ixt : self.ixd]
         v, av, wk = s[4 : self.iw], s[self.iw : self.ir], s[self.ir :]
+        ixd, iyt, iw, arrivals = self.ixd, self.iyt, self.iw, self.arrivals
         for kk in range(n):
             k = c0 + kk
-            if k % sps == 0:
-                self._sample(k, rho[kk], W[kk])
-                self._next_pieces(k)
-            self._new_pieces(k)  # before the arrivals: an arrival's own piece wins
-            if k in self.due:
-                self._deliver(k)
+            r = k % sps
+            if r == 0:
+                self._sample(k, rho[kk], np.take(W_u[kk], f_inv, axis=1, mode="clip"))
+                self._period(k)
+            p, z = self.pieces[r]
+            if p.size:
+                s[ixd:iyt, p] = z
+            ev = arrivals.get(k)
+            if ev is not None:
+                s[ixd:iw, ev[0]] = ev[1]
             if nv == 2:
-                np.multiply(v, W[kk, 0], out=av)
+                np.multiply(v, a1[kk], out=av)
             wk[:] = w[kk : kk + 2]
             np.matmul(M, s, out=P)
             X[kk] = x
@@ -376,4 +483,3 @@ class _Loop:
             np.multiply(P[4 + nc], rho[kk], out=uf)
             np.multiply(Gu, uf, out=x)
             x += P[:4]
-        return X, UF

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from scipy.signal import welch
 
 from can_hil.model.plant import ZMAX
 
@@ -84,6 +83,8 @@ def summary_values(
 
 def accel_psd(accel: np.ndarray, dt: float, nperseg: int = 2048) -> tuple[np.ndarray, np.ndarray]:
     """Welch PSD of the acceleration: (f in Hz, PSD in (m/s^2)^2/Hz)."""
+    from scipy.signal import welch  # here, not at import: a sweep's workers never need it
+
     return welch(accel, fs=1.0 / dt, nperseg=min(nperseg, accel.size))
 
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
 
 F1, Q1 = 0.4, 1 / math.sqrt(2)
 F2, Q2 = 100.0, 1 / math.sqrt(2)
@@ -44,14 +43,30 @@ def wk_tf(band_limited: bool = True) -> tuple[np.ndarray, np.ndarray]:
     return num, den
 
 
+def wk_sections(band_limited: bool = True) -> list[tuple[list[float], list[float]]]:
+    """Analog Wk as its factors Ht, Hs (and Hh, Hl): (num, den) in s, each of degree <= 2."""
+    w1, w2, w3, w4, w5, w6 = (2 * math.pi * f for f in (F1, F2, F3, F4, F5, F6))
+    out = [
+        ([1 / w3, 1.0], [1 / w4**2, 1 / (Q4 * w4), 1.0]),
+        ([1.0, w5 / Q5, w5**2], [1.0, w6 / Q6, w6**2]),
+    ]
+    if band_limited:
+        out += [([1.0, 0.0, 0.0], [1.0, w1 / Q1, w1**2]), ([w2**2], [1.0, w2 / Q2, w2**2])]
+    return out
+
+
 def wk_zpk(band_limited: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
     """Analog Wk as zeros, poles (rad/s) and gain."""
+    from scipy import signal  # here, not at import: a sweep's workers never need it
+
     z, p, k = signal.tf2zpk(*wk_tf(band_limited))
     return z, p, float(k)
 
 
 def wk_ss(band_limited: bool = True) -> tuple[np.ndarray, ...]:
     """Analog Wk state space (A, B, C, D), balanced-ish for numerics."""
+    from scipy import signal
+
     z, p, k = wk_zpk(band_limited)
     A, B, C, D = signal.zpk2ss(z, p, k)
     return A, B, C, D
@@ -64,18 +79,31 @@ def wk_mag(f: np.ndarray | float, band_limited: bool = True) -> np.ndarray:
     return np.abs(np.polyval(num, s) / np.polyval(den, s))
 
 
+def _bilinear(c: list[float], K: float) -> np.ndarray:
+    """c2 s^2 + c1 s + c0 (highest power first, degree <= 2) at s = K (z - 1) / (z + 1),
+    times (z + 1)^2 / z^2: the coefficients of z^0, z^-1, z^-2."""
+    c2, c1, c0 = np.pad(np.asarray(c, dtype=float), (3 - len(c), 0))
+    return np.array([c2 * K * K + c1 * K + c0, 2.0 * (c0 - c2 * K * K), c2 * K * K - c1 * K + c0])
+
+
 def wk_discrete(dt: float, band_limited: bool = True) -> np.ndarray:
-    """Discrete Wk for signals sampled at dt (s): bilinear transform with prewarping at
-    the a-v transition (12.5 Hz); returns second-order sections (sos).  At dt = 1 ms the
-    magnitude error is < 0.01 dB below 40 Hz (tests/test_wk.py)."""
-    z, p, k = wk_zpk(band_limited)
-    fs = 1.0 / dt
-    zd, pd, kd = signal.bilinear_zpk(z, p, k, fs)
-    return signal.zpk2sos(zd, pd, kd)
+    """Discrete Wk for signals sampled at dt (s): the bilinear transform
+    s = (2 / dt) (z - 1) / (z + 1) of each factor of wk_sections (the transform of a
+    product is the product of the transforms), as second-order sections (sos, the
+    layout of scipy.signal.sosfilt: b0 b1 b2 1 a1 a2).  At dt = 1 ms the magnitude
+    error is < 0.05 dB up to 31.5 Hz (tests/test_wk.py)."""
+    K = 2.0 / dt
+    rows = []
+    for num, den in wk_sections(band_limited):
+        b, a = _bilinear(num, K), _bilinear(den, K)
+        rows.append(np.concatenate([b / a[0], a / a[0]]))
+    return np.array(rows)
 
 
 def aw_filter(acc: np.ndarray, dt: float, band_limited: bool = True) -> np.ndarray:
     """Wk-weighted acceleration time history (m/s^2), causal filter from rest."""
+    from scipy import signal
+
     return signal.sosfilt(wk_discrete(dt, band_limited), np.asarray(acc, dtype=float))
 
 
