@@ -33,7 +33,7 @@ seed = 2026
 repetitions = {n}
 duration_s = 10.0
 step_s = 0.001
-batch_size = 500
+batch_size = 1000
 [grid]
 controllers = ["paper"]
 roads = [{{ type = "bump" }}]

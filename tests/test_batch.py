@@ -71,13 +71,33 @@ def test_batch_equals_single_runs(name):
         assert np.all(br.missing_history == 0)
 
 
+@pytest.mark.parametrize(
+    "name", ["paper", "controllers/ft-paper-example.json", "controllers/nft-paper-example.json"]
+)
+@pytest.mark.parametrize("fault", ["paper", "steps:1.5=0.1"])
+def test_shared_fault_profile_equals_single_runs(name, fault):
+    """One rho(t) for the whole batch: the one-matrix-per-step path (as sim.simulate)."""
+    c = ctl.load(name)
+    scs = [replace(sc, fault_spec=fault) for sc in _mixed(10)]
+    br = simulate_batch(scs, c, chunk=333)
+    rows = br.summaries()
+    _check(scs, c, rows)
+    assert len({r["transmitted"] for r in rows}) > 3
+    assert {sc.delay for sc in scs} == {"uniform", "max", "min"}
+    # the default chunk gives the same rows (the chunks only bound memory)
+    for a, b in zip(rows, simulate_batch(scs, c).summaries(), strict=True):
+        for k in FLOATS:
+            assert a[k] == pytest.approx(b[k], rel=1e-12, abs=1e-300), k
+
+
 def test_eps_zero_and_zero_delay_in_a_batch():
     paper = ctl.load("paper")
     tt = replace(paper, trigger=replace(paper.trigger, eps=0.0))
     scs = [replace(s, tau_m_s=0.0, tau_M_s=0.02) for s in _mixed(4, 2.0)]
-    rows = simulate_batch(scs, tt).summaries()
-    assert all(r["transmitted"] == r["sampled"] == 100 for r in rows)
-    _check(scs, tt, rows)
+    for batch in (scs, [replace(s, fault_spec="paper") for s in scs]):  # mixed / one rho(t)
+        rows = simulate_batch(batch, tt).summaries()
+        assert all(r["transmitted"] == r["sampled"] == 100 for r in rows)
+        _check(batch, tt, rows)
 
 
 def test_batch_refuses_mixed_steps():

@@ -8,16 +8,25 @@ one duration, so the per-step Python work (a handful of numpy calls on
 The rules are the single-run simulator's (sim.simulate), called over a batch
 axis: the trigger decides with control.trigger.releases, packets are
 scheduled with control.delay.draw_delays / grid_bounds / arrival_steps, the
-ZOH and the eq. 12 history use control.history.starts_piece /
-delayed_sample_index / ring_slot / read_state, the DOFC is the same
-control.dofc.DiscreteDofc and the plant the same discretize_plant.  Per step
-k, in the single-run order: record xt at a sampling instant and offer y to
-the trigger, deliver the packets due at k, refresh the delayed state at the
-start of a piece, advance plant and controller.
+ZOH and the eq. 12 history use control.history.delayed_sample_index /
+ring_slot / read_state (a piece starts where starts_piece holds), the DOFC is
+the same control.dofc.DiscreteDofc and the plant the same discretize_plant.
+Per step k, in the single-run order: record xt at a sampling instant and
+offer y to the trigger, deliver the packets due at k, refresh the delayed
+state at the start of a piece, advance plant and controller.  What the
+network does in a sampling period (which packets arrive when, which pieces
+start, the states they read) is decided at its sampling instant for all
+loops at once (_Loop._period); the steps only switch the values in.
+
+When every loop of the batch has the same rho(t) (one fault profile), a
+step is one matrix for all loops, built per chunk as sim.simulate builds it
+(blended K(rho), Df(rho), the force rho Gu Df(rho)): one product per step
+advances plant and controller and gives uf (_Loop.run_chunk_shared).
+Otherwise K(rho) v = K_1 v + a1 (K_0 - K_1) v per loop (_Loop.run_chunk).
 
 Only the metrics are kept (accumulated over chunks of steps), so memory is
 O(B * chunk), independent of the duration and of the number of batches.
-Each loop's metrics equal sim.simulate's for its scenario to ~1e-12
+Each loop's metrics equal sim.simulate's for its scenario to ~1e-11
 relative (floating-point summation order differs; tests/test_batch.py).
 """
 
@@ -45,10 +54,11 @@ from can_hil.sim.metrics import summary_values
 from can_hil.sim.simulate import network_bounds
 from can_hil.sim.wk import wk_discrete
 
-# steps whose exogenous inputs and states are held at once (memory ~ B * CHUNK); at 100
-# a chunk's states of 1,000 loops (3.2 MB) stay in cache for the metrics pass
-# (1,000 bump runs on one loaded core: 2.06 s at 500, 1.63 s at 200, 1.55 s at 100, 1.67 s at 50)
-CHUNK = 100
+# steps whose exogenous inputs and states are held at once: about CHUNK_CELLS / B (in
+# [25, 100]), so a chunk's states (4 x 8 bytes a loop and step, 1.6 MB) stay in cache for
+# the metrics pass (1,000 bump runs of the paper controller, one loaded core: 0.58 ms/run
+# at 50 or 100 steps, 0.63 at 200; 2,000 runs 0.50-0.52 at 50, 0.52-0.58 at 100)
+CHUNK_CELLS = 50_000
 NEVER = np.iinfo(np.int64).max
 
 
@@ -94,7 +104,7 @@ def _unique(items: list) -> tuple[list, np.ndarray]:
 
 
 def simulate_batch(
-    scenarios: list[Scenario], ctrl: Controller | None, chunk: int = CHUNK
+    scenarios: list[Scenario], ctrl: Controller | None, chunk: int | None = None
 ) -> BatchResult:
     """Run every scenario with controller `ctrl` (None = passive) as one batch.
 
@@ -115,9 +125,16 @@ def simulate_batch(
     roads, r_inv = _unique([sc.road for sc in scenarios])
     profiles = [scenarios[int(np.argmax(f_inv == j))].fault() for j in range(len(faults))]
 
+    if chunk is None:
+        chunk = min(100, max(25, CHUNK_CELLS // B))
     chunk = max(1, min(chunk, n_steps))
     acc = _Accumulators(B, dt, chunk)
-    loop = None if ctrl is None else _Loop(scenarios, ctrl, plant, n_steps)
+    shared = ctrl is not None and len(profiles) == 1  # one rho(t): one matrix per step
+    loop = None if ctrl is None else _Loop(scenarios, ctrl, plant, n_steps, shared)
+    if loop is not None and shared:
+        Ms = np.empty((chunk, *loop.M.shape))
+        Ms[:] = loop.M
+        OUT = np.zeros((chunk + 1, loop.M.shape[0], B))  # x (OUT[kk, :4]) and uf (OUT[kk + 1, -1])
     # every per-chunk array is allocated once: a worker's allocator (Dask sets
     # MALLOC_TRIM_THRESHOLD_) would otherwise map and fault in fresh pages each chunk
     X = np.empty((chunk, 4, B))
@@ -131,6 +148,12 @@ def simulate_batch(
         np.take(rho_u, f_inv, axis=1, out=rho[:n], mode="clip")  # "raise" buffers
         w_u = np.stack([np.asarray(r.w(t), dtype=float) for r in roads], axis=1)
         np.take(w_u, r_inv, axis=1, out=w[: n + 1], mode="clip")  # road rates, m/s
+        if loop is not None and shared:
+            rho_1 = np.ascontiguousarray(rho_u[:, 0])
+            loop.run_chunk_shared(c0, rho_1, loop.ctrl.weights(rho_1), w[: n + 1], Ms, OUT)
+            acc.add(OUT[:n, :4], OUT[1 : n + 1, -1], plant, sc0)
+            OUT[0, :4] = OUT[n, :4]
+            continue
         if loop is None:
             road = w[:n, None, :] * plant.Gw0[:, None] + w[1 : n + 1, None, :] * plant.Gw1[:, None]
             for kk in range(n):
@@ -255,7 +278,9 @@ class _Loop:
     Arrays carry the batch on their last axis (contiguous rows of B numbers),
     so each per-step operation is one numpy call on (., B) blocks."""
 
-    def __init__(self, scs: list[Scenario], ctrl: Controller, plant, n_steps: int) -> None:
+    def __init__(
+        self, scs: list[Scenario], ctrl: Controller, plant, n_steps: int, shared: bool = False
+    ) -> None:
         B = len(scs)
         dt = scs[0].step_s
         self.dt, self.plant, self.B = dt, plant, B
@@ -273,9 +298,15 @@ class _Loop:
         # vertex 0: K(rho) v = K_1 v + a1 (K_0 - K_1) v (the weights sum to 1), so one
         # product M @ s gives Phi x, the next xt and u = Df(rho) xt
         # (the last two rows hold the road rates w[k], w[k+1]: Gw0 w[k] + Gw1 w[k+1])
+        #
+        # shared: every loop has the same rho(t) (one fault profile), so the step's
+        # matrices are the same for all: as sim.simulate, the step's transition of
+        # s = [x, xt, xd, yt, w] x B is one matrix Ms[k] (blended K(rho), Df(rho) and the
+        # force rho Gu Df(rho) xt, built per chunk), and its product gives the next x
+        # and xt and uf[k] at once (run_chunk_shared)
         m = 2 * nc + ny
         self.ixt, self.ixd, self.iyt, self.iw = 4, 4 + nc, 4 + 2 * nc, 4 + m
-        ns = 4 + m * (2 if nv == 2 else 1) + 2
+        ns = 4 + m * (2 if nv == 2 and not shared else 1) + 2
         self.ir = ns - 2
         if nv > 2:
             raise InputError("the batched simulator takes controllers of 1 or 2 vertices")
@@ -283,11 +314,14 @@ class _Loop:
         M[:4, :4] = plant.Phi
         M[:4, self.ir] = plant.Gw0
         M[:4, self.ir + 1] = plant.Gw1
-        M[4 : 4 + nc, 4 : 4 + m] = dd.K[-1]
-        M[4 + nc, 4 : 4 + nc] = dd.Df[-1]
-        if nv == 2:
-            M[4 : 4 + nc, 4 + m : 4 + 2 * m] = dd.K[0] - dd.K[1]
-            M[4 + nc, 4 + m : 4 + m + nc] = dd.Df[0] - dd.Df[1]
+        if shared:
+            self.dd = dd
+        else:
+            M[4 : 4 + nc, 4 : 4 + m] = dd.K[-1]
+            M[4 + nc, 4 : 4 + nc] = dd.Df[-1]
+            if nv == 2:
+                M[4 : 4 + nc, 4 + m : 4 + 2 * m] = dd.K[0] - dd.K[1]
+                M[4 + nc, 4 + m : 4 + m + nc] = dd.Df[0] - dd.Df[1]
         self.M, self.Df = M, dd.Df
         self.s = np.zeros((ns, B))
         self.P = np.empty((M.shape[0], B))
@@ -344,7 +378,7 @@ class _Loop:
         self.npk = np.zeros(B, dtype=np.int64)
         self.missing = np.zeros(B, dtype=np.int64)
 
-    def _sample(self, k: int, rho_k: np.ndarray, W_k: np.ndarray) -> None:
+    def _sample(self, k: int, rho_k: np.ndarray | float, W_k: np.ndarray) -> None:
         """Sampling instant k: record xt, offer y to the trigger, send the released packets."""
         s, i = self.s, k // self.sps
         xt = s[self.ixt : self.ixd]
@@ -483,3 +517,44 @@ class _Loop:
             np.multiply(P[4 + nc], rho[kk], out=uf)
             np.multiply(Gu, uf, out=x)
             x += P[:4]
+
+    def run_chunk_shared(
+        self,
+        c0: int,
+        rho: np.ndarray,
+        W: np.ndarray,
+        w: np.ndarray,
+        Ms: np.ndarray,
+        OUT: np.ndarray,
+    ) -> None:
+        """run_chunk for loops that share rho(t): rho (n,) and its vertex weights W (n, nv)
+        (of the chunk's steps c0 .. c0 + n - 1), road rates w (n + 1, B) m/s; Ms (n, ., ns)
+        and OUT (n + 1, 4 + nc + 1, B) are work space.  On return OUT[kk, :4] = x[c0 + kk]
+        for kk = 0 .. n and OUT[kk + 1, -1] = uf[c0 + kk] (OUT[0, :4] must hold x[c0])."""
+        n, nc, sps, ir = rho.shape[0], self.nc, self.sps, self.ir
+        s = self.s
+        K, Df = self.dd.blend(rho)  # as sim.simulate: (n, nc, 2 nc + ny), (n, nc)
+        Ms[:n, :4, 4 : 4 + nc] = (rho[:, None, None] * self.plant.Gu[None, :, None]) * Df[
+            :, None, :
+        ]
+        Ms[:n, 4 : 4 + nc, 4:ir] = K
+        Ms[:n, 4 + nc, 4 : 4 + nc] = rho[:, None] * Df
+        state, wk = s[: 4 + nc], s[ir:]
+        ixd, iyt, iw, arrivals = self.ixd, self.iyt, self.iw, self.arrivals
+        Wk = W[:, :, None]  # (n, nv, 1): the same weights for every loop
+        for kk in range(n):
+            k = c0 + kk
+            r = k % sps
+            if r == 0:
+                self._sample(k, float(rho[kk]), Wk[kk])
+                self._period(k)
+            p, z = self.pieces[r]
+            if p.size:
+                s[ixd:iyt, p] = z
+            ev = arrivals.get(k)
+            if ev is not None:
+                s[ixd:iw, ev[0]] = ev[1]
+            wk[:] = w[kk : kk + 2]
+            P = OUT[kk + 1]
+            np.matmul(Ms[kk], s, out=P)
+            state[:] = P[: 4 + nc]
