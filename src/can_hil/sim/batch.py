@@ -344,7 +344,8 @@ class _Loop:
             rng = np.random.default_rng(sc.seed)
             draws.append(draw_delays(rng, sc.delay, tau_m, tau_M, size=max(n_samples, 1)))
         self.lo, self.hi = np.array(lo), np.array(hi)
-        self.draws = np.array(draws)
+        self.draws = np.array(draws).ravel()  # loop b's j-th packet: draws[b * n + j]
+        self.n_draws = max(n_samples, 1)
         self.last_arr = np.full(B, -np.inf)
         self.n_steps = n_steps
         # packets in flight, in sending order: loop, arrival step, sample index, y (n, ny).
@@ -361,8 +362,12 @@ class _Loop:
         # ZOH + eq. 12 history: each loop's last delivered packet (i_k, arrival step k_arr)
         # and the ring of controller states at the sampling instants, ring[slot, loop]
         self.L = L = ring_length(h, max(tauM))
-        self.ring = np.zeros((L, B, nc))
-        self.tags = np.full((L, B), -1, dtype=np.int64)
+        # flat, slot-major (row slot * B + loop): np.take on one index is ~6x faster than
+        # fancy indexing on two
+        self.ring = np.zeros((L * B, nc))
+        self.tags = np.full(L * B, -1, dtype=np.int64)
+        # (a piece's step in the period, sortable by the radix sort of small integers)
+        self.kp_type = np.int16 if sps < 2**15 else np.int64
         self.i_k = np.full(B, -1, dtype=np.int64)
         self.k_arr = np.zeros(B, dtype=np.int64)
         self.rows = np.arange(B)
@@ -383,8 +388,8 @@ class _Loop:
         s, i = self.s, k // self.sps
         xt = s[self.ixt : self.ixd]
         slot = ring_slot(i, self.L)
-        self.ring[slot] = xt.T
-        self.tags[slot] = i
+        self.ring[slot * self.B : (slot + 1) * self.B] = xt.T
+        self.tags[slot * self.B : (slot + 1) * self.B] = i
         if not i * self.h < self.limit:
             return
         u = ((self.Df @ xt) * W_k).sum(axis=0)
@@ -395,7 +400,7 @@ class _Loop:
             return
         self.last[idx] = y[idx]
         self.has_last[idx] = True
-        tau = self.draws[idx, self.npk[idx]]
+        tau = np.take(self.draws, idx * self.n_draws + self.npk[idx])
         self.npk[idx] += 1
         prev = self.last_arr[idx]
         arr = arrival_steps(k, tau, self.dt, self.lo[idx], self.hi[idx], prev)
@@ -431,7 +436,8 @@ class _Loop:
         kp = self.k_arr % sps
         d = delayed_sample_index(self.i_k, self.k_arr, k0 + kp, sps)
         slot = ring_slot(d, L)
-        usable, missing = read_state(d, self.tags[slot, self.rows], 0)
+        f = slot * self.B + self.rows  # flat (slot, loop) index of ring and tags
+        usable, missing = read_state(d, np.take(self.tags, f), 0)
         fires = self.i_k >= 0
         # the packets that arrive in the period (and before the run ends)
         due = self.p_arr < min(k0 + sps, self.n_steps)
@@ -441,13 +447,14 @@ class _Loop:
             self._keep(np.logical_not(due))
             d_a = delayed_sample_index(seq, arr, arr, sps)  # = seq: the arrival's own piece
             slot_a = ring_slot(d_a, L)
-            usable_a, missing_a = read_state(d_a, self.tags[slot_a, loop], 0)
+            f_a = slot_a * self.B + loop
+            usable_a, missing_a = read_state(d_a, np.take(self.tags, f_a), 0)
             np.add.at(self.missing, loop, missing_a)  # one read per loop and step
             # by step (sending order within a step: one packet per loop and step)
             order = np.argsort(arr, kind="stable")
             arr_o, loop_o = arr[order], loop[order]
             z = np.empty((self.nc + self.ny, loop.size))  # [xd; yt] of each arrival
-            xd_a = self.ring[slot_a[order], loop_o]
+            xd_a = np.take(self.ring, f_a[order], axis=0)
             if not usable_a.all():
                 xd_a[np.logical_not(usable_a[order])] = 0.0
             z[: self.nc] = xd_a.T
@@ -466,8 +473,8 @@ class _Loop:
             fires &= kp < first
         # by step: the loops whose piece starts there and its state (the ring holds them)
         on = np.flatnonzero(fires)
-        on = on[np.argsort(kp[on], kind="stable")]
-        xd = self.ring[slot[on], on]  # (loops, nc)
+        on = on[np.argsort(kp[on].astype(self.kp_type), kind="stable")]
+        xd = np.take(self.ring, f[on], axis=0)  # (loops, nc)
         if not usable.all():
             xd[np.logical_not(usable[on])] = 0.0
             self.missing[on] += missing[on] & (k0 + kp[on] < self.n_steps)
