@@ -33,7 +33,7 @@ seed = 2026
 repetitions = {n}
 duration_s = 10.0
 step_s = 0.001
-batch_size = 1000
+batch_size = {batch}
 [grid]
 controllers = ["paper"]
 roads = [{{ type = "bump" }}]
@@ -41,6 +41,12 @@ speeds_kmh = [30.0]
 faults = ["paper"]
 delays = [{{ law = "uniform" }}]
 """
+
+
+def batch_size(n: int) -> int:
+    """Runs per Dask task: 1000 (per-step work amortized over more loops: 0.58 ms/run
+    against 0.75 at 500 on one core), fewer when that would leave a worker idle."""
+    return max(100, min(1000, n // (2 * (os.cpu_count() or 1))))
 
 
 def maxrss_mib() -> float:
@@ -53,7 +59,7 @@ def one(n: int, sample: int) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         p = Path(tmp) / "bench.toml"
-        p.write_text(SPEC.format(n=n))
+        p.write_text(SPEC.format(n=n, batch=batch_size(n)))
         spec = load(str(p))
         res: dict = {"runs": n, "cpus": os.cpu_count()}
         if sample:
@@ -68,13 +74,16 @@ def one(n: int, sample: int) -> dict:
             res["single_s_per_run"] = (time.perf_counter() - t0) / sample
             res["single_cpu_s_per_run"] = (time.process_time() - c0) / sample
             res["sample"] = sample
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with campaign.dask_client() as client:
             t_start = time.perf_counter() - t0
             out = campaign.run(spec, Path(tmp) / "out", client, progress=False)
             workers = client.run(maxrss_mib)
             cpu = client.run(time.process_time)  # each worker's CPU time since it started
         res["wall_s"] = time.perf_counter() - t0
+        res["driver_cpu_s"] = time.process_time() - c0  # the scheduler runs in the driver
+        res["batch_size"] = spec.batch_size
+        res["tasks"] = len(spec.batches())
         res["cluster_start_s"] = t_start
         assert out.done == n and len(campaign.read_rows(Path(tmp) / "out")) == n
         res["driver_rss_mib"] = maxrss_mib()
@@ -114,9 +123,10 @@ def main() -> None:
         )
         print(line)
         print(
-            f"          worker CPU {r['worker_cpu_s']:.1f} s in all "
-            f"({1e3 * r['worker_cpu_s'] / n:.2f} ms/run incl. worker start-up); "
-            f"1-min load average at the end {r['load_avg']:.1f}"
+            f"          {r['tasks']} tasks of {r['batch_size']} runs; worker CPU "
+            f"{r['worker_cpu_s']:.1f} s in all ({1e3 * r['worker_cpu_s'] / n:.2f} ms/run incl. "
+            f"worker start-up), driver CPU {r['driver_cpu_s']:.1f} s; 1-min load average "
+            f"at the end {r['load_avg']:.1f}"
         )
         if "single_s_per_run" in r:
             loop = r["single_s_per_run"] * n

@@ -59,6 +59,7 @@ from can_hil.sim.wk import wk_discrete
 # the metrics pass (1,000 bump runs of the paper controller, one loaded core: 0.58 ms/run
 # at 50 or 100 steps, 0.63 at 200; 2,000 runs 0.50-0.52 at 50, 0.52-0.58 at 100)
 CHUNK_CELLS = 50_000
+EXO_STEPS = 500  # steps of rho(t) and road rates per profile or road computed at once
 NEVER = np.iinfo(np.int64).max
 
 
@@ -141,12 +142,18 @@ def simulate_batch(
     UF = np.zeros((chunk, B))
     rho, a1, w = np.empty((chunk, B)), np.empty((chunk, B)), np.empty((chunk + 1, B))
     x = np.zeros((4, B))
+    # each distinct fault profile and road is evaluated over blocks of about EXO_STEPS
+    # steps (one Python call per profile or road and block, not per chunk)
+    block = chunk * max(1, EXO_STEPS // chunk)
     for c0 in range(0, n_steps, chunk):
         n = min(chunk, n_steps - c0)
-        t = np.arange(c0, c0 + n + 1) * dt
-        rho_u = np.stack([np.asarray(p(t[:-1]), dtype=float) for p in profiles], axis=1)
+        o = c0 % block  # the chunk's offset in its block
+        if o == 0:
+            t = np.arange(c0, min(c0 + block, n_steps) + 1) * dt
+            rho_b = np.stack([np.asarray(p(t[:-1]), dtype=float) for p in profiles], axis=1)
+            w_b = np.stack([np.asarray(r.w(t), dtype=float) for r in roads], axis=1)
+        rho_u, w_u = rho_b[o : o + n], w_b[o : o + n + 1]
         np.take(rho_u, f_inv, axis=1, out=rho[:n], mode="clip")  # "raise" buffers
-        w_u = np.stack([np.asarray(r.w(t), dtype=float) for r in roads], axis=1)
         np.take(w_u, r_inv, axis=1, out=w[: n + 1], mode="clip")  # road rates, m/s
         if loop is not None and shared:
             rho_1 = np.ascontiguousarray(rho_u[:, 0])
