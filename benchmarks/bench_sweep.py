@@ -3,13 +3,25 @@
 The campaign: N runs of the 10 s bump (eq. 52, 30 km/h, 1 ms step), the
 `paper` controller and fault profile, uniform delays in [10, 50] ms, each run
 with its own seed (SeedSequence(2026, spawn_key=(run,))), in batches of
-500 on the embedded LocalCluster (one single-threaded worker per CPU, on
+1000 runs (fewer when N is small, so that every worker gets two: 250 for
+N = 1000) on the embedded LocalCluster (one single-threaded worker per CPU, on
 127.0.0.1).  The wall time includes starting the cluster and writing the
 Parquet rows.  The baseline is sim.simulate called in a loop on the same
 runs, measured on a sample (--sample runs, one core) and extrapolated to N:
 the script says so when it prints.  Each N runs in a fresh process, so the
 peak RSS printed (driver and largest worker, from getrusage) is that
-campaign's own.
+campaign's own.  CPU times are printed beside the wall times: the 2 CPUs
+here are shared with other jobs, and the wall time is only as good as the
+CPU the campaign gets.
+
+Measured (2 CPUs, 2026-12-16): 10,000 runs in 4.75, 5.44 and 5.61 s wall
+(cluster start 0.67-0.91 s) at a 1-min load average of 0.8-1.5, 8.72 s at
+4.2 (other jobs on the same CPUs); the workers' CPU 0.78-0.86 ms/run in all,
+start-up included (before: 13.3 s quiet, 12.2 s, 2.2 ms/run).  1,000 runs
+2.77 s (load 4.3).  Single-run loop 24.0 ms/run: 27.6x wall, 30.6x CPU.
+Peak RSS driver 159 / 169 / 154 MiB, largest worker 103 / 113 / 114 MiB at
+1,000 / 10,000 / 20,000 runs (10,000 includes the single-run sample in the
+driver).
 
     python benchmarks/bench_sweep.py [--runs 1000 10000] [--sample 200]
 """
