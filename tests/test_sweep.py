@@ -203,7 +203,8 @@ def test_ctrl_c_keeps_finished_batches_then_resume(tmp_path):
     import time
 
     p = tmp_path / "t.toml"
-    p.write_text(SPEC.replace("batch_size = 10", "batch_size = 4"))
+    # 48 small batches: the campaign must still be running when the first part appears
+    p.write_text(SPEC.replace("batch_size = 10", "batch_size = 2"))
     out = tmp_path / "c"
     cmd = [
         sys.executable,
@@ -226,7 +227,7 @@ def test_ctrl_c_keeps_finished_batches_then_resume(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "--resume" in err
     parts = list((out / "rows").glob("*.parquet"))
-    assert 1 <= len(parts) < 24 and not list((out / "rows").glob("*.tmp"))
+    assert 1 <= len(parts) < 48 and not list((out / "rows").glob("*.tmp"))
     rc = subprocess.run([*cmd, "--resume", "--no-progress"], capture_output=True, text=True)
     assert rc.returncode == 0, rc.stderr
     assert len(campaign.read_rows(out)) == N_RUNS

@@ -108,8 +108,12 @@ def write_part(out: Path, index: int, cols: dict[str, list]) -> None:
     table = pa.table(cols, schema=schema())
     final = part_path(out, index)
     tmp = final.with_suffix(".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, final)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+    except BaseException:  # Ctrl-C in the middle of a write: no half-written file stays
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_rows(out: Path):
