@@ -135,7 +135,9 @@ def simulate_batch(
     if loop is not None and shared:
         Ms = np.empty((chunk, *loop.M.shape))
         Ms[:] = loop.M
-        OUT = np.zeros((chunk + 1, loop.M.shape[0], B))  # x (OUT[kk, :4]) and uf (OUT[kk + 1, -1])
+        # x[c0 + kk] in OUT[kk, :4]; uf and the body acceleration of step c0 + kk in
+        # OUT[kk + 1, -2] and OUT[kk + 1, -1]
+        OUT = np.zeros((chunk + 1, loop.M.shape[0], B))
     # every per-chunk array is allocated once: a worker's allocator (Dask sets
     # MALLOC_TRIM_THRESHOLD_) would otherwise map and fault in fresh pages each chunk
     X = np.empty((chunk, 4, B))
@@ -158,7 +160,7 @@ def simulate_batch(
         if loop is not None and shared:
             rho_1 = np.ascontiguousarray(rho_u[:, 0])
             loop.run_chunk_shared(c0, rho_1, loop.ctrl.weights(rho_1), w[: n + 1], Ms, OUT)
-            acc.add(OUT[:n, :4], OUT[1 : n + 1, -1], plant, sc0)
+            acc.add(OUT[:n, :4], OUT[1 : n + 1, -2], plant, sc0, OUT[1 : n + 1, -1])
             OUT[0, :4] = OUT[n, :4]
             continue
         if loop is None:
@@ -216,6 +218,11 @@ def _wk_chunk(dt: float, n: int) -> np.ndarray:
     return F
 
 
+def _absmax(a: np.ndarray) -> np.ndarray:
+    """max |a| over axis 0, without the temporary |a|: max(max a, -min a) (exact)."""
+    return np.maximum(a.max(axis=0), -a.min(axis=0))
+
+
 class _Accumulators:
     """Running sums and maxima of the metrics over chunks of steps."""
 
@@ -236,18 +243,24 @@ class _Accumulators:
         self.pk_tyre = np.zeros(B)
         self.pk_uf = np.zeros(B)
 
-    def add(self, X: np.ndarray, UF: np.ndarray, plant, sc: Scenario) -> None:
-        """X: states x[k] (n, 4, B); UF: delivered forces (n, B)."""
+    def add(
+        self, X: np.ndarray, UF: np.ndarray, plant, sc: Scenario, acc: np.ndarray | None = None
+    ) -> None:
+        """X: states x[k] (n, 4, B); UF: delivered forces (n, B); acc: the body
+        accelerations C1[0] x + D1[0] uf (n, B) if already known."""
         n, nz = UF.shape[0], self.nz
         c = plant.C1[0]
         ain = self.ain[: n + nz]
         if n < self.ain.shape[0] - nz:  # a shorter last chunk: the state follows the accel
             ain[n:] = self.ain[-nz:]
         accel, tmp = ain[:n], self.tmp[:n]
-        np.multiply(UF, plant.D1[0], out=accel)
-        for j in range(4):  # C1[0] @ x[k] as four axpys: no transposed copy of X
-            np.multiply(X[:, j], c[j], out=tmp)
-            accel += tmp
+        if acc is not None:
+            np.copyto(accel, acc)
+        else:
+            np.multiply(UF, plant.D1[0], out=accel)
+            for j in range(4):  # C1[0] @ x[k] as four axpys: no transposed copy of X
+                np.multiply(X[:, j], c[j], out=tmp)
+                accel += tmp
         self.ss_acc += np.einsum("kb,kb->b", accel, accel)
         aout = self.aout[: n + nz]
         np.matmul(_wk_chunk(self.dt, n), ain, out=aout)
@@ -255,12 +268,12 @@ class _Accumulators:
         aw = aout[:n]
         self.ss_aw += np.einsum("kb,kb->b", aw, aw)
         self.ss_uf += np.einsum("kb,kb->b", UF, UF)
-        np.maximum(self.pk_acc, np.abs(accel, out=tmp).max(axis=0), out=self.pk_acc)
-        np.maximum(self.pk_uf, np.abs(UF, out=tmp).max(axis=0), out=self.pk_uf)
-        np.maximum(self.pk_defl, np.abs(X[:, 0], out=tmp).max(axis=0), out=self.pk_defl)
+        np.maximum(self.pk_acc, _absmax(accel), out=self.pk_acc)
+        np.maximum(self.pk_uf, _absmax(UF), out=self.pk_uf)
+        np.maximum(self.pk_defl, _absmax(X[:, 0]), out=self.pk_defl)
         p = sc.plant
         # max |kt x1 / ((ms + mu) g)| = kt / ((ms + mu) g) max |x1| (a positive scale)
-        tyre = (p.kt / ((p.ms + p.mu) * G)) * np.abs(X[:, 1], out=tmp).max(axis=0)
+        tyre = (p.kt / ((p.ms + p.mu) * G)) * _absmax(X[:, 1])
         np.maximum(self.pk_tyre, tyre, out=self.pk_tyre)
 
     def result(self, name, n_steps, sampled, transmitted, missing) -> BatchResult:
@@ -310,19 +323,20 @@ class _Loop:
         # matrices are the same for all: as sim.simulate, the step's transition of
         # s = [x, xt, xd, yt, w] x B is one matrix Ms[k] (blended K(rho), Df(rho) and the
         # force rho Gu Df(rho) xt, built per chunk), and its product gives the next x
-        # and xt and uf[k] at once (run_chunk_shared)
+        # and xt, uf[k] and the body acceleration y[0] at once (run_chunk_shared)
         m = 2 * nc + ny
         self.ixt, self.ixd, self.iyt, self.iw = 4, 4 + nc, 4 + 2 * nc, 4 + m
         ns = 4 + m * (2 if nv == 2 and not shared else 1) + 2
         self.ir = ns - 2
         if nv > 2:
             raise InputError("the batched simulator takes controllers of 1 or 2 vertices")
-        M = np.zeros((4 + nc + 1, ns))
+        M = np.zeros((4 + nc + (2 if shared else 1), ns))
         M[:4, :4] = plant.Phi
         M[:4, self.ir] = plant.Gw0
         M[:4, self.ir + 1] = plant.Gw1
         if shared:
             self.dd = dd
+            M[-1, :4] = plant.C1[0]  # accel = C1[0] x + D1[0] uf
         else:
             M[4 : 4 + nc, 4 : 4 + m] = dd.K[-1]
             M[4 + nc, 4 : 4 + nc] = dd.Df[-1]
@@ -543,8 +557,9 @@ class _Loop:
     ) -> None:
         """run_chunk for loops that share rho(t): rho (n,) and its vertex weights W (n, nv)
         (of the chunk's steps c0 .. c0 + n - 1), road rates w (n + 1, B) m/s; Ms (n, ., ns)
-        and OUT (n + 1, 4 + nc + 1, B) are work space.  On return OUT[kk, :4] = x[c0 + kk]
-        for kk = 0 .. n and OUT[kk + 1, -1] = uf[c0 + kk] (OUT[0, :4] must hold x[c0])."""
+        and OUT (n + 1, 4 + nc + 2, B) are work space.  On return OUT[kk, :4] = x[c0 + kk]
+        for kk = 0 .. n, OUT[kk + 1, -2] = uf[c0 + kk] and OUT[kk + 1, -1] the body
+        acceleration C1[0] x + D1[0] uf of step c0 + kk (OUT[0, :4] must hold x[c0])."""
         n, nc, sps, ir = rho.shape[0], self.nc, self.sps, self.ir
         s = self.s
         K, Df = self.dd.blend(rho)  # as sim.simulate: (n, nc, 2 nc + ny), (n, nc)
@@ -552,7 +567,9 @@ class _Loop:
             :, None, :
         ]
         Ms[:n, 4 : 4 + nc, 4:ir] = K
-        Ms[:n, 4 + nc, 4 : 4 + nc] = rho[:, None] * Df
+        rDf = rho[:, None] * Df
+        Ms[:n, 4 + nc, 4 : 4 + nc] = rDf
+        Ms[:n, 5 + nc, 4 : 4 + nc] = self.plant.D1[0] * rDf
         state, wk = s[: 4 + nc], s[ir:]
         ixd, iyt, iw, arrivals = self.ixd, self.iyt, self.iw, self.arrivals
         Wk = W[:, :, None]  # (n, nv, 1): the same weights for every loop
