@@ -14,14 +14,14 @@ campaign's own.  CPU times are printed beside the wall times: the 2 CPUs
 here are shared with other jobs, and the wall time is only as good as the
 CPU the campaign gets.
 
-Measured (2 CPUs, 2026-12-16): 10,000 runs in 4.75, 5.44 and 5.61 s wall
-(cluster start 0.67-0.91 s) at a 1-min load average of 0.8-1.5, 8.72 s at
-4.2 (other jobs on the same CPUs); the workers' CPU 0.78-0.86 ms/run in all,
-start-up included (before: 13.3 s quiet, 12.2 s, 2.2 ms/run).  1,000 runs
-2.77 s (load 4.3).  Single-run loop 24.0 ms/run: 27.6x wall, 30.6x CPU.
-Peak RSS driver 159 / 169 / 154 MiB, largest worker 103 / 113 / 114 MiB at
-1,000 / 10,000 / 20,000 runs (10,000 includes the single-run sample in the
-driver).
+Measured (2 CPUs, 2026-12-16): 10,000 runs in 4.38, 6.90, 8.16 and 8.34 s wall
+(cluster start 0.67-1.12 s) at a 1-min load average of 2.8-4.0 (other jobs
+on the same CPUs), 4.75-5.61 s at 0.8-1.5 two changes earlier; the workers'
+CPU 0.71-0.79 ms/run in all, start-up included (before: 13.3 s quiet, 12.2 s
+at 1.6, 2.2 ms/run).  1,000 runs 1.94-3.12 s.  Single-run loop 27.6 ms/run:
+30.8x wall, 34.7x CPU.  Peak RSS driver 157 / 169 / 154 MiB, largest worker
+103 / 108 / 114 MiB at 1,000 / 10,000 / 20,000 runs (10,000 includes the
+single-run sample in the driver).
 
     python benchmarks/bench_sweep.py [--runs 1000 10000] [--sample 200]
 """
