@@ -108,8 +108,12 @@ def write_part(out: Path, index: int, cols: dict[str, list]) -> None:
     table = pa.table(cols, schema=schema())
     final = part_path(out, index)
     tmp = final.with_suffix(".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, final)
+    try:
+        pq.write_table(table, tmp)
+        os.replace(tmp, final)
+    except BaseException:  # Ctrl-C in the middle of a write: no half-written file stays
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def read_rows(out: Path):
@@ -178,7 +182,10 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             client.close()
         return
     env = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    # no statistical profiler in the workers (it serves only the dashboard, which is
+    # off): their other threads took 6-7 % of a worker's CPU with it, 4-5 % without
     with (
+        dask.config.set({"distributed.worker.profile.enabled": False}),
         LocalCluster(
             n_workers=workers or os.cpu_count() or 1,
             threads_per_worker=1,
