@@ -164,3 +164,24 @@ def test_destabilizing_controller_is_not_certified():
 def test_retarded_controller_is_refused_with_one_line():
     with pytest.raises(InputError, match="Bf = 0"):
         sampled.step_loop(load("paper"), QuarterCar(), 0.6, 0.001)
+
+
+def test_a_piece_with_an_affine_storage_function_is_certified_inside():
+    ctrl = load("comfort")
+    plant = QuarterCar()
+    res = sampled.certify_common(ctrl, plant, [0.2, 0.25, 0.3], dt=0.005, gamma=100.0, affine=True)
+    assert all(c.certified for c in res)
+    assert all(c.gamma == pytest.approx(100.0, rel=1e-12) for c in res)
+    # the storage function differs along rho (affine, not one matrix)
+    m = next(iter(res[0].P))
+    assert not np.allclose(res[0].P[m], res[2].P[m])
+    worst, rho = sampled.dense_check(ctrl, plant, res, [0.21, 0.235, 0.27, 0.29], 0.375, 0.005)
+    assert worst < 0 and 0.2 < rho < 0.3
+
+
+def test_cli_refuses_a_retarded_controller_in_one_line(capsys):
+    from can_hil.cli import main
+
+    assert main(["analyze", "paper", "--method", "sampled"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) <= 2 and "Bf = 0" in err[-1]

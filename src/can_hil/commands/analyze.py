@@ -65,8 +65,14 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--dense",
         type=int,
-        default=41,
-        help="sampled: rho values of the dense check between the grid points (default 41)",
+        default=11,
+        help="sampled: rho values of the dense check inside each piece (default 11)",
+    )
+    p.add_argument(
+        "--gamma",
+        type=float,
+        help="sampled: certify this gamma with the largest margin instead of minimizing "
+        "gamma (better conditioned over several rho)",
     )
     p.add_argument(
         "--rho-grid",
@@ -274,11 +280,20 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
     ):
         if abs(round(v / a.dt) * a.dt - v) > 1e-9 * max(v, 1e-12) + 1e-12:
             raise InputError(f"--dt {a.dt:g} s does not divide {name} = {v:g} s")
+    if a.gamma is not None and not (math.isfinite(a.gamma) and a.gamma > 0):
+        raise InputError(f"--gamma must be > 0, got {a.gamma}")
+    from can_hil.design.sampled import step_loop
+    from can_hil.model.plant import QuarterCar
+
+    step_loop(ctrl, QuarterCar(), ctrl.rho_bounds[0], a.dt)  # refuses a retarded DOFC now
     say(
         f"analyze {ctrl.name!r}: sampled certificate at step {a.dt * 1e3:g} ms over rho in "
-        f"{list(ctrl.rho_bounds)} (grid {a.rho_grid} + dense check {a.dense})"
+        f"{list(ctrl.rho_bounds)} (pieces between {a.rho_grid} rho, dense check {a.dense} "
+        "inside each)"
     )
-    r = certify_sampled(ctrl, rho_grid=a.rho_grid, eps=a.eps, dense=a.dense, dt=a.dt, progress=say)
+    r = certify_sampled(
+        ctrl, rho_grid=a.rho_grid, eps=a.eps, dense=a.dense, dt=a.dt, progress=say, gamma=a.gamma
+    )
     if a.json:
         d = r.to_dict()
         d["gamma_file"] = ctrl.gamma
