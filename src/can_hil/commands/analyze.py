@@ -69,6 +69,12 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         help="sampled: rho values of the dense check inside each piece (default 11)",
     )
     p.add_argument(
+        "--pieces",
+        action="store_true",
+        help="sampled: the interval in pieces (a storage function affine in rho per piece, "
+        "dense check inside); default: each grid rho on its own (grid points only)",
+    )
+    p.add_argument(
         "--gamma",
         type=float,
         help="sampled: certify this gamma with the largest margin instead of minimizing "
@@ -288,11 +294,22 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
     step_loop(ctrl, QuarterCar(), ctrl.rho_bounds[0], a.dt)  # refuses a retarded DOFC now
     say(
         f"analyze {ctrl.name!r}: sampled certificate at step {a.dt * 1e3:g} ms over rho in "
-        f"{list(ctrl.rho_bounds)} (pieces between {a.rho_grid} rho, dense check {a.dense} "
-        "inside each)"
+        f"{list(ctrl.rho_bounds)} ("
+        + (
+            f"pieces between {a.rho_grid} rho, dense check {a.dense} inside each)"
+            if a.pieces
+            else f"{a.rho_grid} rho, each on its own)"
+        )
     )
     r = certify_sampled(
-        ctrl, rho_grid=a.rho_grid, eps=a.eps, dense=a.dense, dt=a.dt, progress=say, gamma=a.gamma
+        ctrl,
+        rho_grid=a.rho_grid,
+        eps=a.eps,
+        dense=a.dense,
+        dt=a.dt,
+        progress=say,
+        gamma=a.gamma,
+        pieces=a.pieces,
     )
     if a.json:
         d = r.to_dict()

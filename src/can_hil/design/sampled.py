@@ -182,6 +182,7 @@ class RhoCert:
     time_s: float
     P: dict[Mode, np.ndarray] = field(default_factory=dict, repr=False)
     lam: list[float] = field(default_factory=list, repr=False)
+    gamma_solver: float | None = None  # what the solver returned, before the re-check
 
 
 def _scaling(L: StepLoop, nslot: int) -> np.ndarray:
@@ -222,8 +223,24 @@ def certify_rho(
     dt: float = 0.001,
     verbose: bool = False,
 ) -> RhoCert:
-    """Minimize gamma for the loop at one constant rho (module docstring); re-checked."""
-    return certify_common(ctrl, plant, [rho], eps, Omega, dt, verbose)[0]
+    """Minimize gamma for the loop at one constant rho (module docstring); re-checked.
+    If the solver's point fails the re-check (an inaccurate solve), the margin is maximized
+    at 1.1, 1.5 and 2 times the gamma it returned, and the first that re-checks is kept."""
+    c = certify_common(ctrl, plant, [rho], eps, Omega, dt, verbose)[0]
+    t = c.time_s
+    if c.certified or c.gamma_solver is None:
+        return c
+    for f in (1.1, 1.5, 2.0):
+        c2 = certify_common(ctrl, plant, [rho], eps, Omega, dt, verbose, gamma=f * c.gamma_solver)[
+            0
+        ]
+        t += c2.time_s
+        if c2.certified:
+            c2.status = f"{c.status}; margin at {f:g} x gamma"
+            c2.time_s = t
+            return c2
+    c.time_s = t
+    return c
 
 
 def certify_common(
@@ -349,7 +366,7 @@ def certify_common(
         Pr = {m: Pv[m] + (r - rc) * Pv1[m] for m in modes} if affine else Pv
         worst, minp = recheck(trs, Pr, lv, gam, modes)
         ok = worst < 0 and minp > 0
-        out.append(RhoCert(float(r), ok, gam if ok else None, st, worst, minp, el(), Pr, lv))
+        out.append(RhoCert(float(r), ok, gam if ok else None, st, worst, minp, el(), Pr, lv, gam))
     return out
 
 
@@ -488,6 +505,7 @@ def certify_sampled(
     progress: Callable[[str], None] | None = None,
     refine: int = 2,
     gamma: float | None = None,
+    pieces: bool = False,
 ) -> SampledCert:
     """The sampled certificate over [rho_min, rho_max] in pieces: the grid's neighbouring
     points bound each piece; one storage function is solved for both ends of a piece and
@@ -495,7 +513,10 @@ def certify_sampled(
     in two (at most `refine` times along any path).  Every constant rho of the range is
     then covered by a certificate solved at its piece's ends and checked densely between.
     gamma None: each piece minimizes gamma; a number: each piece maximizes its margin at
-    that gamma (`certify_common`; robust on long steps where the minimum is ill-posed)."""
+    that gamma (`certify_common`; robust on long steps where the minimum is ill-posed).
+
+    pieces False (default): only the grid, each rho on its own (minimum gamma), scope
+    "grid points only": a certificate for each of those constant rho, none between."""
     plant = plant or QuarterCar()
     say = progress or (lambda m: None)
     t0 = time.perf_counter()
@@ -514,11 +535,55 @@ def certify_sampled(
     modes, trans = automaton(N, dm, dM)
     say(
         f"  sampled certificate: dt {dt * 1e3:g} ms, {len(modes)} modes, {len(trans)} "
-        f"transitions per rho; pieces {[round(r, 4) for r in rhos]}, dense {dense} per piece"
+        f"transitions per rho; rho {[round(r, 4) for r in rhos]}"
+        + (f", pieces between them, dense {dense} per piece" if pieces else ", each on its own")
     )
+    if not pieces:
+        res = []
+        for i, r in enumerate(rhos):
+            c = certify_rho(ctrl, plant, r, e, None, dt)
+            res.append(c)
+            say(
+                f"  rho {r:.4g} ({i + 1}/{len(rhos)}): "
+                + (f"gamma {c.gamma:.4f}" if c.certified else f"not certified ({c.status})")
+                + ("" if c.max_eig is None else f", worst LMI eig {c.max_eig:.2e}")
+                + f" ({c.time_s:.0f} s)"
+            )
+            if not c.certified:
+                return SampledCert(
+                    False,
+                    "not certified",
+                    None,
+                    e,
+                    dt,
+                    res,
+                    0,
+                    None,
+                    None,
+                    len(modes),
+                    len(trans),
+                    time.perf_counter() - t0,
+                    f"no certificate at rho = {r:.6g} ({c.status})",
+                )
+        gam = max(c.gamma for c in res if c.gamma is not None)
+        return SampledCert(
+            True,
+            f"grid points only ({len(rhos)} constant rho, none between)",
+            gam,
+            e,
+            dt,
+            res,
+            0,
+            None,
+            None,
+            len(modes),
+            len(trans),
+            time.perf_counter() - t0,
+            "",
+        )
     todo = [(rhos[i], rhos[i + 1], 0) for i in range(len(rhos) - 1)]
     done: list[RhoCert] = []
-    pieces: list[dict[str, Any]] = []
+    done_pieces: list[dict[str, Any]] = []
     while todo:
         a, b, depth = todo.pop(0)
         ts = time.perf_counter()
@@ -540,7 +605,7 @@ def certify_sampled(
         )
         if good:
             done += res
-            pieces.append({"rho": [a, b], "gamma": res[0].gamma, "dense_worst": worst})
+            done_pieces.append({"rho": [a, b], "gamma": res[0].gamma, "dense_worst": worst})
             continue
         if depth < refine:
             m = 0.5 * (a + b)
@@ -565,12 +630,12 @@ def certify_sampled(
             len(trans),
             time.perf_counter() - t0,
             msg,
-            pieces,
+            done_pieces,
         )
-    gam = max(p["gamma"] for p in pieces)
-    dw = [p["dense_worst"] for p in pieces if p["dense_worst"] is not None]
+    gam = max(p["gamma"] for p in done_pieces)
+    dw = [p["dense_worst"] for p in done_pieces if p["dense_worst"] is not None]
     scope = (
-        f"interval (piecewise: {len(pieces)} pieces, each a storage function affine in rho "
+        f"interval (piecewise: {len(done_pieces)} pieces, each a storage function affine in rho "
         f"solved at its ends and middle + dense check {dense} inside)"
     )
     return SampledCert(
@@ -587,5 +652,5 @@ def certify_sampled(
         len(trans),
         time.perf_counter() - t0,
         "",
-        pieces,
+        done_pieces,
     )
