@@ -7,7 +7,8 @@ Bump: built-in `bump` (30 km/h, paper fault profile, uniform delays [10, 50] ms,
 80 km/h (scenarios/random-class-a-40kmh.toml with the road replaced; road and delay seed
 0..4, 10 s).  "%" = relative to passive on the same seed (negative = better); "worst" =
 the least improvement over the seeds.  a_w: ISO 2631-1 Wk-weighted RMS (sim/wk.py).
-Certificate: design.certify, Wirtinger, rho grid 5 + dense re-check 201.
+Certificate: design.certify, Wirtinger, rho grid 5 + dense re-check 201 (the sampled
+certificate of comfort-sampled-r4 is in its file: `can-hil analyze FILE --method sampled`).
 Physical limit: design/ridelimit.py (ideal prediction over 70 ms data age, full-state
 Wk-LQR, |uf| <= 3000 N), road seeds 0..2.
 """
@@ -38,6 +39,10 @@ CONTROLLERS = [
     ("comfort-slow-k10r2", str(ROOT / "controllers/comfort-slow-k10r2.json")),
     ("comfort-slow-r3-tt (time-triggered)", str(ROOT / "controllers/comfort-slow-r3-tt.json")),
     ("comfort-ride (best uncertified)", str(ROOT / "controllers/comfort-ride.json")),
+    (
+        "comfort-sampled-r4 (r / 4, r_a / 2, eps 0.375; sampled certificate)",
+        str(ROOT / "controllers/comfort-sampled-r4.json"),
+    ),
 ]
 BUMP_SEEDS = range(10)
 ROAD_SEEDS = range(5)

@@ -169,13 +169,14 @@ def test_retarded_controller_is_refused_with_one_line():
 def test_a_piece_with_an_affine_storage_function_is_certified_inside():
     ctrl = load("comfort")
     plant = QuarterCar()
-    res = sampled.certify_common(ctrl, plant, [0.2, 0.25, 0.3], dt=0.005, gamma=100.0, affine=True)
+    # a 10 ms step: the same automaton with N = 2, dm = 1, dM = 5 (seconds, not minutes)
+    res = sampled.certify_common(ctrl, plant, [0.2, 0.25, 0.3], dt=0.01, gamma=100.0, affine=True)
     assert all(c.certified for c in res)
     assert all(c.gamma == pytest.approx(100.0, rel=1e-12) for c in res)
     # the storage function differs along rho (affine, not one matrix)
     m = next(iter(res[0].P))
     assert not np.allclose(res[0].P[m], res[2].P[m])
-    worst, rho = sampled.dense_check(ctrl, plant, res, [0.21, 0.235, 0.27, 0.29], 0.375, 0.005)
+    worst, rho = sampled.dense_check(ctrl, plant, res, [0.21, 0.235, 0.27, 0.29], 0.375, 0.01)
     assert worst < 0 and 0.2 < rho < 0.3
 
 
