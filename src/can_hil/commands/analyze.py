@@ -288,6 +288,11 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
             raise InputError(f"--dt {a.dt:g} s does not divide {name} = {v:g} s")
     if a.gamma is not None and not (math.isfinite(a.gamma) and a.gamma > 0):
         raise InputError(f"--gamma must be > 0, got {a.gamma}")
+    if a.pieces and a.gamma is None:
+        raise InputError(
+            "--pieces needs --gamma (the pieces certify a given gamma with the largest "
+            "margin; minimizing it over several rho is numerically ill-posed)"
+        )
     from can_hil.design.sampled import step_loop
     from can_hil.model.plant import QuarterCar
 

@@ -51,6 +51,7 @@ from can_hil.errors import InputError
 from can_hil.model.plant import QuarterCar, discretize_plant
 
 Mode = tuple[int, int]
+PMAX = 1e3  # bound of the storage matrices in the margin problem (scaled coordinates)
 
 
 # --------------------------------------------------------------------------- automaton
@@ -258,8 +259,9 @@ def certify_common(
     S-procedure multiplier per transition and rho); each rho re-checked in SI.
 
     gamma None: minimize gamma.  gamma given: maximize the margin t of every LMI at that
-    gamma with t I <= P <= I (compact, better conditioned; the certificate is then
-    robust to the re-check and to rho between the points).
+    gamma with t I <= P <= PMAX I in the scaled coordinates (compact, better conditioned;
+    PMAX = 1 is too tight: rho = 0.6 of comfort-sampled-r4 fails with it, certifies with
+    1e3).
     affine: P = P0 + (rho - rho_c) P1 per mode (rho_c the points' mean) instead of one P:
     a rho-dependent storage function, exact for frozen rho; `dense_check` evaluates it at
     the rho it checks."""
@@ -318,7 +320,7 @@ def certify_common(
         Pr = Pat(r)
         cons += [Pr[m] >> tm * np.eye(dim(m[1])) for m in modes]
         if gamma is not None:
-            cons += [Pr[m] << np.eye(dim(m[1])) for m in modes]
+            cons += [Pr[m] << PMAX * np.eye(dim(m[1])) for m in modes]
     lams: list[list[tuple[Any, float]]] = []
     all_trs = []
     for r, L in zip(rhos, loops, strict=True):
