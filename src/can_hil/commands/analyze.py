@@ -254,19 +254,7 @@ def _run_certify(a: argparse.Namespace, ctrl: Any) -> int:
         method=a.method,
         solver=a.solver or "IPM",
     )
-    if a.json:
-        d = r.to_dict()
-        d["gamma_file"] = ctrl.gamma
-        d["gamma_source"] = ctrl.gamma_source
-        print(jsonsafe.dumps(d, default=float))
-    else:
-        print(
-            f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
-            f"{list(ctrl.rho_bounds)}, h = {ctrl.network.h * 1e3:g} ms, tau in "
-            f"[{ctrl.network.tau_m * 1e3:g}, {ctrl.network.tau_M * 1e3:g}] ms)"
-        )
-        print("\n".join(describe_certificate(r)))
-    return 0 if r.certified else 1
+    return _report(a, ctrl, r, describe_certificate)
 
 
 def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
@@ -316,18 +304,24 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
         gamma=a.gamma,
         pieces=a.pieces,
     )
+    return _report(a, ctrl, r, describe_sampled)
+
+
+def _report(a: argparse.Namespace, ctrl: Any, r: Any, describe: Any) -> int:
+    """Print a certificate result (JSON or lines) and return the exit code (0 certified)."""
     if a.json:
         d = r.to_dict()
         d["gamma_file"] = ctrl.gamma
         d["gamma_source"] = ctrl.gamma_source
         print(jsonsafe.dumps(d, default=float))
-        return 0 if r.certified else 1
-    print(
-        f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
-        f"{list(ctrl.rho_bounds)}, h = {ctrl.network.h * 1e3:g} ms, tau in "
-        f"[{ctrl.network.tau_m * 1e3:g}, {ctrl.network.tau_M * 1e3:g}] ms)"
-    )
-    print("\n".join(describe_sampled(r)))
+    else:
+        net = ctrl.network
+        print(
+            f"controller:        {ctrl.name} ({len(ctrl.vertices)} vertex(es), rho bounds "
+            f"{list(ctrl.rho_bounds)}, h = {net.h * 1e3:g} ms, tau in "
+            f"[{net.tau_m * 1e3:g}, {net.tau_M * 1e3:g}] ms)"
+        )
+        print("\n".join(describe(r)))
     return 0 if r.certified else 1
 
 

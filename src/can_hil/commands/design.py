@@ -248,7 +248,6 @@ def run(a: argparse.Namespace) -> int:
 
 
 def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
-    import time
     from dataclasses import fields
 
     from can_hil.commands.analyze import describe_certificate
@@ -321,34 +320,8 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
             "time_s": cert.timing.get("total_s"),
         }
     )
-    total = time.perf_counter() - t0
-    if a.out:
-        ctrl.save(a.out)
-    if a.json:
-        print(
-            json.dumps(
-                {
-                    "status": "ok",
-                    "out": a.out,
-                    "certificate": ctrl.extra["certificate"],
-                    "design_time_s": t_design,
-                    "total_time_s": total,
-                    "rounds": log["rounds"],
-                    "controller_sha256": ctrl.sha256(),
-                },
-                default=float,
-            )
-        )
-        return 0
-    lines = [f"objective:         comfort (Wk-weighted H2), {len(log['rounds'])} round(s)"]
-    lines += describe_certificate(cert) if cert is not None else ["certified:         not run"]
-    lines += [
-        f"design time:       {t_design:.2f} s (H2 + reduction + limit checks), "
-        f"{total:.2f} s with the certificate",
-        f"written:           {a.out}" if a.out else "written:           (no --out)",
-    ]
-    print("\n".join(lines))
-    return 0
+    lines = describe_certificate(cert) if cert is not None else ["certified:         not run"]
+    return _finish(a, ctrl, log, t0, t_design, lines)
 
 
 def _finish_sampled(
@@ -363,13 +336,12 @@ def _finish_sampled(
     say(f"certificate: sampled at 1 ms, {a.rho_grid} rho each on its own (about a minute each) ...")
     cert = certify_sampled(ctrl, rho_grid=a.rho_grid, progress=say)
     # the scope says what holds: "grid points only" is no guarantee between those rho
-    interval = cert.certified
-    if interval:
+    if cert.certified:
         ctrl = replace(ctrl, gamma=cert.gamma, gamma_source=f"design.sampled, scope {cert.scope}")
     ctrl.extra["certificate"] = {
         "method": "sampled",
-        "scope": cert.scope if interval else "not certified",
-        "gamma": cert.gamma if interval else None,
+        "scope": cert.scope if cert.certified else "not certified",
+        "gamma": cert.gamma if cert.certified else None,
         "message": cert.message,
         "dt_s": cert.dt,
         "eps": cert.eps,
@@ -378,6 +350,18 @@ def _finish_sampled(
         "dense_worst": cert.dense_worst,
         "time_s": cert.time_s,
     }
+    return _finish(a, ctrl, log, t0, t_design, describe_sampled(cert))
+
+
+def _finish(
+    a: argparse.Namespace,
+    ctrl: Any,
+    log: dict[str, Any],
+    t0: float,
+    t_design: float,
+    cert_lines: list[str],
+) -> int:
+    """The comfort design's end: write the file, then JSON or the report lines."""
     total = time.perf_counter() - t0
     if a.out:
         ctrl.save(a.out)
@@ -398,7 +382,7 @@ def _finish_sampled(
         )
         return 0
     lines = [f"objective:         comfort (Wk-weighted H2), {len(log['rounds'])} round(s)"]
-    lines += describe_sampled(cert)
+    lines += cert_lines
     lines += [
         f"design time:       {t_design:.2f} s (H2 + reduction + limit checks), "
         f"{total:.2f} s with the certificate",

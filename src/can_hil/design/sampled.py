@@ -288,19 +288,10 @@ def certify_common(
     def dim(d: int) -> int:
         return nt + ny * (d + 1)
 
-    Tth = np.diag(s[:nt])
+    Tinv = {d: np.diag(1.0 / s[: dim(d)]) for d in {m[1] for m in modes}}
 
-    def T(d: int) -> np.ndarray:  # zeta = T zeta_s
-        out = np.diag(s[: dim(d)])
-        out[:nt, :nt] = Tth
-        return out
-
-    Tinv = {d: np.linalg.inv(T(d)) for d in {m[1] for m in modes}}
-
-    def S(d: int) -> np.ndarray:
-        out = np.eye(dim(d) + 1)
-        out[:-1, :-1] = T(d)
-        return out
+    def S(d: int) -> np.ndarray:  # [zeta; w] = S [zeta_s; w]: diagonal, data-only scaling
+        return np.diag(np.concatenate([s[: dim(d)], [1.0]]))
 
     P0 = {m: cp.Variable((dim(m[1]), dim(m[1])), symmetric=True) for m in modes}
     P1 = {m: cp.Variable((dim(m[1]), dim(m[1])), symmetric=True) for m in modes} if affine else {}
@@ -540,6 +531,21 @@ def certify_sampled(
         f"transitions per rho; rho {[round(r, 4) for r in rhos]}"
         + (f", pieces between them, dense {dense} per piece" if pieces else ", each on its own")
     )
+
+    def result(
+        ok: bool,
+        scope: str,
+        gam: float | None,
+        certs: list[RhoCert],
+        dense_n: int,
+        worst: float | None,
+        wr: float | None,
+        msg: str,
+        done_p: list[dict[str, Any]] | None = None,
+    ) -> SampledCert:
+        return SampledCert(ok, scope, gam, e, dt, certs, dense_n, worst, wr, len(modes),
+                           len(trans), time.perf_counter() - t0, msg, done_p or [])  # fmt: skip
+
     if not pieces:
         res = []
         for i, r in enumerate(rhos):
@@ -552,37 +558,11 @@ def certify_sampled(
                 + f" ({c.time_s:.0f} s)"
             )
             if not c.certified:
-                return SampledCert(
-                    False,
-                    "not certified",
-                    None,
-                    e,
-                    dt,
-                    res,
-                    0,
-                    None,
-                    None,
-                    len(modes),
-                    len(trans),
-                    time.perf_counter() - t0,
-                    f"no certificate at rho = {r:.6g} ({c.status})",
-                )
+                return result(False, "not certified", None, res, 0, None, None,
+                              f"no certificate at rho = {r:.6g} ({c.status})")  # fmt: skip
         gam = max(c.gamma for c in res if c.gamma is not None)
-        return SampledCert(
-            True,
-            f"grid points only ({len(rhos)} constant rho, none between)",
-            gam,
-            e,
-            dt,
-            res,
-            0,
-            None,
-            None,
-            len(modes),
-            len(trans),
-            time.perf_counter() - t0,
-            "",
-        )
+        scope = f"grid points only ({len(rhos)} constant rho, none between)"
+        return result(True, scope, gam, res, 0, None, None, "")
     todo = [(rhos[i], rhos[i + 1], 0) for i in range(len(rhos) - 1)]
     done: list[RhoCert] = []
     done_pieces: list[dict[str, Any]] = []
@@ -618,41 +598,11 @@ def certify_sampled(
             if not ok
             else f"dense check fails at rho = {wr:.4g} (max eig {worst:.2e})"
         )
-        return SampledCert(
-            False,
-            "not certified",
-            None,
-            e,
-            dt,
-            done + res,
-            dense,
-            worst,
-            wr,
-            len(modes),
-            len(trans),
-            time.perf_counter() - t0,
-            msg,
-            done_pieces,
-        )
+        return result(False, "not certified", None, done + res, dense, worst, wr, msg, done_pieces)
     gam = max(p["gamma"] for p in done_pieces)
     dw = [p["dense_worst"] for p in done_pieces if p["dense_worst"] is not None]
     scope = (
         f"interval (piecewise: {len(done_pieces)} pieces, each a storage function affine in rho "
         f"solved at its ends and middle + dense check {dense} inside)"
     )
-    return SampledCert(
-        True,
-        scope,
-        gam,
-        e,
-        dt,
-        done,
-        dense,
-        max(dw) if dw else None,
-        None,
-        len(modes),
-        len(trans),
-        time.perf_counter() - t0,
-        "",
-        done_pieces,
-    )
+    return result(True, scope, gam, done, dense, max(dw) if dw else None, None, "", done_pieces)
