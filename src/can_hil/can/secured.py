@@ -12,7 +12,10 @@ SensorSample, SensorSampleDelivered and SensorAlive are secured; a sync PDU
 * actuator ECU: ``Inbox.accept(msg)``: MAC and freshness first, then frames.decode of
   the classic view; a secured ID in a classic frame (a downgrade) is refused.
 
-Not yet wired into the emulator's ECU processes (see README, issue 13).
+Wired into the emulator's processes when `enabled()` (`can-hil run --secoc`): the
+sensor ECU (emulator/sensor_ecu.py) secures and sends the sync PDU, the shaper
+(emulator/shaper.py) forwards, the actuator ECU (emulator/actuator_ecu.py) accepts
+through an Inbox (docs/emulator.md, "Authenticated data path and attacks").
 """
 
 from __future__ import annotations

@@ -344,7 +344,7 @@ def certify(
 ) -> CertResult:
     """Certify the H-infinity level gamma of ``ctrl`` on the sampled, event-triggered loop.
 
-    ctrl: ``can_hil.controller.Controller`` (1 or 2 vertices; interpolated as the
+    ctrl: ``can_hil.control.controller.Controller`` (1 or 2 vertices; interpolated as the
         ECU does, uf = rho u).
     plant: QuarterCar (default: the controller file's plant, else Table 1).
     h, tau_m, tau_M: sampling period and delay bounds (s), default the controller's
