@@ -15,13 +15,13 @@ here are shared with other jobs, and the wall time is only as good as the
 CPU the campaign gets.
 
 Measured (2 CPUs, 2026-12-16): 10,000 runs in 4.38, 6.90, 8.16 and 8.34 s wall
-(cluster start 0.67-1.12 s) at a 1-min load average of 2.8-4.0 (other jobs
-on the same CPUs), 4.75-5.61 s at 0.8-1.5 two changes earlier; the workers'
-CPU 0.71-0.79 ms/run in all, start-up included (before: 13.3 s quiet, 12.2 s
-at 1.6, 2.2 ms/run).  1,000 runs 1.94-3.12 s.  Single-run loop 27.6 ms/run:
-30.8x wall, 34.7x CPU.  Peak RSS driver 157 / 169 / 154 MiB, largest worker
-103 / 108 / 114 MiB at 1,000 / 10,000 / 20,000 runs (10,000 includes the
-single-run sample in the driver).
+(cluster start 0.67-1.12 s) at a 1-min load average of 2.8-4.0 (other jobs on
+the same CPUs), 4.75-5.61 s at 0.8-1.5 on an earlier version; the workers' CPU
+0.71-0.79 ms/run in all, start-up included (the version before the batched
+network bookkeeping: 13.3 s quiet, 12.2 s at 1.6, 2.2 ms/run). 1,000 runs
+1.94-3.12 s. Single-run loop 27.6 ms/run: 30.8x wall, 34.7x CPU. Peak RSS
+driver 157 / 169 / 154 MiB, largest worker 103 / 108 / 114 MiB at 1,000 /
+10,000 / 20,000 runs (10,000 includes the single-run sample in the driver).
 
     python benchmarks/bench_sweep.py [--runs 1000 10000] [--sample 200]
 """

@@ -1,4 +1,4 @@
-"""Issue-14 results tables (README "Controllers that ride better"), measured with the product.
+"""The comfort results tables (docs/results.md, "Controllers that ride better").
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/ride_table.py [--no-cert] [--json F]
 
@@ -34,7 +34,7 @@ CONTROLLERS = [
     ("paper", "paper"),
     ("ft-paper-example", str(ROOT / "controllers/ft-paper-example.json")),
     ("shared-output", str(ROOT / "controllers/shared-output.json")),
-    ("comfort (certified default, = comfort-slow)", "comfort"),
+    ("comfort (= comfort-slow, Wirtinger-certified)", "comfort"),
     ("comfort-certified", str(ROOT / "controllers/comfort-certified.json")),
     ("comfort-slow-k10r2", str(ROOT / "controllers/comfort-slow-k10r2.json")),
     ("comfort-slow-r3-tt (time-triggered)", str(ROOT / "controllers/comfort-slow-r3-tt.json")),
@@ -70,6 +70,66 @@ def rel(rows, pas):  # noqa: ANN001, ANN201
     return float(np.mean(p)), float(max(p))
 
 
+def scenarios():  # noqa: ANN201
+    """The bump delay seeds and the two random roads' seeds, as measured below."""
+    bump = [replace(load_scenario("bump"), seed=s) for s in BUMP_SEEDS]
+    roads = {k: [road(c, v, s) for s in ROAD_SEEDS] for k, c, v in (("A40", "A", 40.0),
+                                                                   ("C80", "C", 80.0))}  # fmt: skip
+    return bump, roads
+
+
+def passive_runs(bump, roads):  # noqa: ANN001, ANN201
+    """Passive on every scenario: the reference of every "%"."""
+    pas = {"bump": measure(None, bump, "rms")}
+    pas.update({k: measure(None, v, "aw") for k, v in roads.items()})
+    return pas
+
+
+def controller_figures(c, bump, roads, pas):  # noqa: ANN001, ANN201
+    """One controller's row (without the certificate): bump RMS mean, % mean (worst),
+    packets max, the worst force, deflection and tyre loads, a_w % on A40 and C80."""
+    pb = pas["bump"]
+    b = measure(c, bump, "rms")
+    ra = {k: measure(c, v, "aw") for k, v in roads.items()}
+    allr = b + ra["A40"] + ra["C80"]
+    m, w = rel(b, pb)
+    return {
+        "bump_rms": float(np.mean([r["v"] for r in b])), "bump_pct": m, "bump_worst": w,
+        "packets_max": max(r["tx"] for r in b), "max_uf": max(r["uf"] for r in allr),
+        "max_defl_mm": 1e3 * max(r["defl"] for r in allr),
+        "max_tyre_bump": max(r["tyre"] for r in b),
+        "A40": rel(ra["A40"], pas["A40"]), "C80": rel(ra["C80"], pas["C80"]),
+        "C80_tyre": max(r["tyre"] for r in ra["C80"]),
+        "A40_packets": float(np.mean([r["tx"] for r in ra["A40"]])),
+    }  # fmt: skip
+
+
+#: the physical limit's rows: (label, ISO 8608 class, km/h, force weight r 1/N^2)
+LIMIT_ROWS = (("A40", "A", 40.0, 1e-8), ("C80", "C", 80.0, 1e-6), ("C80", "C", 80.0, 1e-7))
+
+
+def physical_limit(rows=LIMIT_ROWS):  # noqa: ANN001, ANN201
+    """design/ridelimit.py on road seeds 0-2: H2 formula % and time-domain % (mean) of
+    a_w vs passive, the worst |uf| (N), deflection (mm) and tyre load."""
+    from can_hil.design import ridelimit as L
+
+    lim = []
+    for k, cls, v, rr in rows:
+        K = L.gain(0.0, 0.0, rr)
+        h2 = 100 * L.variances(K, 0.07)[0]
+        td, tp = [], []
+        for s in range(3):
+            sc = road(cls, v, s)
+            td.append(L.time_domain(K, 0.07, sc))
+            tp.append(L.passive_td(sc))
+        pp = [100 * (t["aw"] / q["aw"] - 1) for t, q in zip(td, tp, strict=True)]
+        lim.append({"road": k, "r": rr, "h2_pct": h2, "td_pct": float(np.mean(pp)),
+                    "max_uf": max(t["max_uf"] for t in td),
+                    "max_defl_mm": 1e3 * max(t["max_defl"] for t in td),
+                    "max_tyre": max(t["max_tyre"] for t in td)})  # fmt: skip
+    return lim
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--no-cert", action="store_true")
@@ -77,11 +137,8 @@ def main() -> int:
     ap.add_argument("--json")
     ap.add_argument("--only", action="append", help="rows whose label starts with this")
     a = ap.parse_args()
-    bump = [replace(load_scenario("bump"), seed=s) for s in BUMP_SEEDS]
-    roads = {k: [road(c, v, s) for s in ROAD_SEEDS] for k, c, v in (("A40", "A", 40.0),
-                                                                   ("C80", "C", 80.0))}  # fmt: skip
-    pas = {"bump": measure(None, bump, "rms")}
-    pas.update({k: measure(None, v, "aw") for k, v in roads.items()})
+    bump, roads = scenarios()
+    pas = passive_runs(bump, roads)
     res = {}
     print(
         "| controller | bump RMS m/s^2 (mean of 10) | % below passive mean (worst) | packets "
@@ -100,9 +157,7 @@ def main() -> int:
             print(f"| {label} | (missing {spec}) |", file=sys.stderr)
             continue
         c = load(spec)
-        b = measure(c, bump, "rms")
-        ra = {k: measure(c, v, "aw") for k, v in roads.items()}
-        allr = b + ra["A40"] + ra["C80"]
+        d = controller_figures(c, bump, roads, pas)
         scope, gam = "-", None
         if not a.no_cert:
             from can_hil.design.certify import certify
@@ -114,17 +169,8 @@ def main() -> int:
                 else ("refused: " if not cr.stable else "no: ") + (cr.message[:60])
             )
             gam = cr.gamma if cr.certified else None
-        m, w = rel(b, pb)
-        d = {
-            "bump_rms": float(np.mean([r["v"] for r in b])), "bump_pct": m, "bump_worst": w,
-            "packets_max": max(r["tx"] for r in b), "max_uf": max(r["uf"] for r in allr),
-            "max_defl_mm": 1e3 * max(r["defl"] for r in allr),
-            "max_tyre_bump": max(r["tyre"] for r in b),
-            "A40": rel(ra["A40"], pas["A40"]), "C80": rel(ra["C80"], pas["C80"]),
-            "C80_tyre": max(r["tyre"] for r in ra["C80"]),
-            "A40_packets": float(np.mean([r["tx"] for r in ra["A40"]])),
-            "scope": scope, "gamma": gam,
-        }  # fmt: skip
+        m, w = d["bump_pct"], d["bump_worst"]
+        d.update({"scope": scope, "gamma": gam})
         res[label] = d
         g = "-" if gam is None else f"{gam:.2f}"
         print(f"| {label} | {d['bump_rms']:.4f} | {m:.1f} ({w:.1f}) | {d['packets_max']} | "
@@ -132,8 +178,6 @@ def main() -> int:
               f"{d['A40'][0]:.1f} ({d['A40'][1]:.1f}) | {d['C80'][0]:.1f} ({d['C80'][1]:.1f}) | "
               f"{d['C80_tyre']:.3f} | {scope} | {g} |", flush=True)  # fmt: skip
     if not a.no_limit:
-        from can_hil.design import ridelimit as L
-
         print("\nphysical limit (ideal prediction over 70 ms, full-state Wk-LQR, |uf| <= 3000 N "
               "saturated, road seeds 0-2):")  # fmt: skip
         print(
@@ -141,25 +185,11 @@ def main() -> int:
             "max deflection mm | max tyre |"
         )
         print("| --- " * 7 + "|")
-        lim = []
-        for k, cls, v, rr in (("A40", "A", 40.0, 1e-8), ("C80", "C", 80.0, 1e-6),
-                              ("C80", "C", 80.0, 1e-7)):  # fmt: skip
-            K = L.gain(0.0, 0.0, rr)
-            h2 = 100 * L.variances(K, 0.07)[0]
-            td, tp = [], []
-            for s in range(3):
-                sc = road(cls, v, s)
-                td.append(L.time_domain(K, 0.07, sc))
-                tp.append(L.passive_td(sc))
-            pp = [100 * (t["aw"] / q["aw"] - 1) for t, q in zip(td, tp, strict=True)]
-            pct = float(np.mean(pp))
-            row = {"road": k, "r": rr, "h2_pct": h2, "td_pct": pct,
-                   "max_uf": max(t["max_uf"] for t in td),
-                   "max_defl_mm": 1e3 * max(t["max_defl"] for t in td),
-                   "max_tyre": max(t["max_tyre"] for t in td)}  # fmt: skip
-            lim.append(row)
-            print(f"| {k} | {rr:g} | {h2:.1f} | {pct:.1f} | {row['max_uf']:.0f} | "
-                  f"{row['max_defl_mm']:.1f} | {row['max_tyre']:.3f} |", flush=True)  # fmt: skip
+        lim = physical_limit()
+        for row in lim:
+            print(f"| {row['road']} | {row['r']:g} | {row['h2_pct']:.1f} | {row['td_pct']:.1f} | "
+                  f"{row['max_uf']:.0f} | {row['max_defl_mm']:.1f} | {row['max_tyre']:.3f} |",
+                  flush=True)  # fmt: skip
         res["limit"] = lim  # type: ignore[assignment]
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
