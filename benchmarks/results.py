@@ -4,7 +4,7 @@
 
 Writes docs/results.md and rewrites the block of README.md between the
 `<!-- results:readme begin -->` and `<!-- results:readme end -->` markers (about
-1.5 min on a 2-core machine).  `--check` writes nothing and exits 1 when either
+30 s CPU on a 2-core machine).  `--check` writes nothing and exits 1 when either
 differs from what the product computes now (tests/test_results_doc.py does the same
 comparison, with a tolerance: see `differences`).
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -48,10 +48,27 @@ BUMP_SEEDS = range(10)
 ROAD_SEEDS = range(5)
 
 
+_PROFILES: dict = {}
+
+
+@dataclass(frozen=True)
+class MemoRoad(ISO8608Road):
+    """The same ISO 8608 road, keeping every profile it synthesized: each controller of
+    the table drives the same roads, and the 400-wave synthesis is most of a run's time.
+    The values are those of ISO8608Road (the same call, made once)."""
+
+    def _chunks(self, t: np.ndarray, which: str) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        key = (self, which, t.shape, t.tobytes())
+        if key not in _PROFILES:
+            _PROFILES[key] = super()._chunks(t, which)
+        return _PROFILES[key].copy()
+
+
 def road(cls: str, kmh: float, seed: int):  # noqa: ANN201
     sc = load_scenario(str(ROOT / "scenarios/random-class-a-40kmh.toml"))
     return replace(sc, name=f"iso8608-{cls}-{kmh:g}kmh", seed=seed,
-                   road=ISO8608Road(road_class=cls, speed_kmh=kmh, seed=seed))  # fmt: skip
+                   road=MemoRoad(road_class=cls, speed_kmh=kmh, seed=seed))  # fmt: skip
 
 
 def measure(ctrl, scs, key):  # noqa: ANN001, ANN201

@@ -20,7 +20,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import results  # noqa: E402
 
-pytestmark = pytest.mark.slow  # ~1.5 min of simulator runs on a 2-core machine
+pytestmark = pytest.mark.slow  # ~30 s CPU of simulator runs (longer on a loaded machine)
 
 
 @pytest.fixture(scope="module")
