@@ -5,8 +5,8 @@
 Writes docs/results.md and rewrites the block of README.md between the
 `<!-- results:readme begin -->` and `<!-- results:readme end -->` markers (about
 30 s CPU on a 2-core machine).  `--check` writes nothing and exits 1 when either
-differs from what the product computes now (tests/test_results_doc.py does the same
-comparison, with a tolerance: see `differences`).
+differs from what the product computes now beyond the tolerance of `differences` (the
+comparison tests/test_results_doc.py makes).
 
 Everything here is the offline simulator (sim/simulate.py, sim/vehicle.py) and the
 delay-limited optimum (design/ridelimit.py): no SDP solve and no emulator run.  The
@@ -288,6 +288,22 @@ def _ride(r: dict) -> list[str]:
         out.append(f"| {x['road']} | {x['r']:g} | {x['h2_pct']:.1f} | {x['td_pct']:.1f} | "
                    f"{x['max_uf']:.0f} | {x['max_defl_mm']:.1f} | "
                    f"{x['max_tyre']:.3f} |")  # fmt: skip
+    lim = {(x["road"], x["r"]): x for x in r["limit"]}
+    a40, c_lin, c_sat = lim[("A40", 1e-8)], lim[("C80", 1e-6)], lim[("C80", 1e-7)]
+    best = min(r["ride"], key=lambda x: x[2]["A40"][0])
+    dflt = r["ride"][[spec for _, spec, _ in r["ride"]].index("comfort-sampled")]
+    out += [
+        "",
+        f"On class A the data age, not the actuator, limits comfort: the optimum that knows "
+        f"the state 70 ms late reaches {a40['td_pct']:.1f} % with at most "
+        f"{a40['max_uf']:.0f} N; the best DOFC above, {best[0]}, "
+        f"{best[2]['A40'][0]:.1f} %, the default {dflt[2]['A40'][0]:.1f} %.  On class C the "
+        f"force and travel limits bind: the optimum reaches {c_lin['td_pct']:.1f} % linear "
+        f"(max |uf| {c_lin['max_uf']:.0f} N) and {c_sat['td_pct']:.1f} % saturating at "
+        f"3000 N ({c_sat['max_defl_mm']:.1f} mm of travel); the default "
+        f"{dflt[2]['C80'][0]:.1f} % (10 s records: the seed scatter is several points, "
+        "worst seeds in brackets).",
+    ]
     out += [
         "",
         "Certified over the whole rho range (the rows above whose file records an interval "
