@@ -12,12 +12,25 @@ from can_hil.commands.options import scenario_args, vehicle_args, vehicle_argv, 
 from can_hil.control.controller import DEFAULT
 from can_hil.firmware.runtime import BACKENDS
 
+EPILOG = """\
+exit status:
+  0  the run ended and kept real time (summary.json realtime.verdict "real-time kept")
+  1  the run was aborted (a process died, did not start or did not stop)
+  2  bad input (refused before anything started)
+  3  the run ended, but not in real time: a node missed deadlines beyond the budget
+     (--rt-budget), or the bus delivered outside [tau_m, tau_M] without a host stall
+     to explain it; the verdict, its reasons and the timing figures are printed, the
+     ride numbers are not valid and summary.json keeps them under "ride_not_valid"
+"""
+
 
 def run(a: argparse.Namespace) -> int:
     from can_hil.control import controller as ctl
+    from can_hil.emulator import verdict
     from can_hil.emulator.orchestrator import RunFailed, format_run, run_emulation
     from can_hil.errors import InputError
 
+    budget = verdict.Budget.parse(a.rt_budget) if a.rt_budget else verdict.Budget()
     sc = vehicle_scenario(a)  # [vehicle] model = "full" or --vehicle full: the car
     c = ctl.load(a.controller)
     if c is None:
@@ -40,19 +53,23 @@ def run(a: argparse.Namespace) -> int:
             secoc_key=_secoc_key(a),
             vehicle_argv=vehicle_argv(a),
             actuator_ecus=a.actuator_ecus,
+            budget=budget,
         )
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
         return 1
     if a.json:
         print(jsonsafe.dumps(d))
-    elif "heave_rms_mps2" in d:
+    elif d.get("emulated"):  # the full vehicle's summary
         from can_hil.emulator.vehicle_summary import format_vehicle_run
 
         print(format_vehicle_run(d))
     else:
         print(format_run(d))
     print(f"run folder: {out}", file=sys.stderr)
+    if not d["realtime"]["kept"]:
+        print(f"can-hil run: {verdict.NOT_KEPT}: exit status 3", file=sys.stderr)
+        return verdict.EXIT_NOT_REAL_TIME
     return 0
 
 
@@ -71,7 +88,12 @@ def _secoc_key(a: argparse.Namespace) -> bytes | None:
 
 
 def add_subparser(sub: Any) -> argparse.ArgumentParser:
-    p = sub.add_parser("run", help="run a scenario through the ECU processes on a CAN bus")
+    p = sub.add_parser(
+        "run",
+        help="run a scenario through the ECU processes on a CAN bus",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     scenario_args(p)
     p.add_argument(
         "--controller",
@@ -113,6 +135,15 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
         default="one",
         help="full vehicle: one (default: one actuator ECU running the four corners' loops) "
         "| per-corner (four actuator ECU processes)",
+    )
+    p.add_argument(
+        "--rt-budget",
+        metavar="SPEC",
+        help="the real-time budget the run is judged on, any of miss_ms=1,miss_percent=0.1,"
+        "hard_ms=5,unexplained=0 (the defaults): at most miss_percent %% of each node's step "
+        "starts more than miss_ms late, none more than hard_ms, at most `unexplained` "
+        "deliveries outside [tau_m, tau_M] no witnessed host stall explains (exit status 3 "
+        "when outside it)",
     )
     vehicle_args(p)
     p.add_argument("--json", action="store_true", help="print summary.json")

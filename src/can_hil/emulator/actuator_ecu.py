@@ -52,7 +52,7 @@ from can_hil.emulator.node import (
     wall_minus_monotonic,
     write_json,
 )
-from can_hil.emulator.realtime import StepClock, try_realtime
+from can_hil.emulator.realtime import StepClock, leave_realtime, try_realtime
 from can_hil.emulator.rigio import attach_rig
 from can_hil.firmware.runtime import make_runtime
 from can_hil.model.scenario import Scenario
@@ -348,6 +348,7 @@ def run_actuator(
             if stopped:
                 n = k + 1
                 break
+    leave_realtime()
     common = {
         "run_id": run_id,
         "law": law,
@@ -360,6 +361,7 @@ def run_actuator(
         if inbox is None
         else {"accepted": inbox.receiver.accepted, "rejected": dict(inbox.rejected)},
     }
+    clock.save(out, role)
     for lp in loops:
         lp.write(out, n, common)
     log(

@@ -41,7 +41,7 @@ from can_hil.can import buslog
 from can_hil.can.bus import BusConfigError, default_bus_config
 from can_hil.can.netns import PrivateNetns, netns_available
 from can_hil.control.controller import Controller
-from can_hil.emulator import delivery, stallmon
+from can_hil.emulator import delivery, stallmon, verdict
 from can_hil.emulator.rigio import RigIO
 from can_hil.errors import InputError
 from can_hil.model.scenario import Scenario
@@ -187,7 +187,11 @@ def run_emulation(
     secoc_key: bytes | None = None,
     vehicle_argv: list[str] | None = None,
     actuator_ecus: str = "one",
+    budget: verdict.Budget | None = None,
 ) -> dict:
+    """Run the scenario through the node processes; the summary (summarize, or
+    summarize_vehicle), with the real-time verdict against `budget` (verdict.Budget()
+    when None) in its `realtime` key."""
     full = sc.vehicle is not None and sc.vehicle.model == "full"
     _check_full(sc, full, inject, secoc_key, actuator_ecus)
     env_bus, need_ns, desc = choose_bus(interface, channel)
@@ -214,13 +218,16 @@ def run_emulation(
     )
     if stallmon.enabled():
         stallmon.default_period()  # a bad CAN_HIL_STALLMON_PERIOD_S is refused here
+    test_stalls = verdict.stalls_from_env(sc.duration_s)  # refused here when malformed
     bus_analysis = _canbus_analysis(sc, ctrl, secoc_key is not None, full)  # refused before
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json", stallmon.FILE]
     # per-process and per-corner files of an earlier run in this folder
     earlier = [
-        p.name for pat in ("sensor-*", "actuator-*", "actuator_rejects-*") for p in out.glob(pat)
+        p.name
+        for pat in ("sensor-*", "actuator-*", "actuator_rejects-*", "timing-*")
+        for p in out.glob(pat)
     ]
     for name in stale + earlier:
         (out / name).unlink(missing_ok=True)
@@ -337,6 +344,9 @@ def run_emulation(
                 start("sensor").restarted = True
                 restarted = True
                 say(f"can-hil run: restarted the sensor ECU at {scene:.2f} s")
+            for st in [s for s in test_stalls if scene >= s[1]]:
+                _stall(procs, *st, say)
+                test_stalls.remove(st)
             _check_alive(procs, t < end - 0.05)
             if procs["rig"].popen.poll() == 0 and t >= end:
                 break
@@ -394,9 +404,22 @@ def run_emulation(
     if full:
         from can_hil.emulator.vehicle_summary import summarize_vehicle
 
-        return summarize_vehicle(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall)
-    summary = summarize(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall)
+        return summarize_vehicle(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget)
+    summary = summarize(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget)
     return summary
+
+
+def _stall(procs: dict[str, Proc], role: str, at: float, ms: float, say) -> None:
+    """verdict.STALL_ENV: stop `role`'s process group for `ms` ms (a deliberate miss)."""
+    pr = procs.get(role)
+    if pr is None:
+        raise InputError(f"{verdict.STALL_ENV}: no process {role!r} in this run")
+    os.killpg(pr.popen.pid, signal.SIGSTOP)
+    try:
+        time.sleep(ms * 1e-3)
+    finally:
+        os.killpg(pr.popen.pid, signal.SIGCONT)
+    say(f"can-hil run: {verdict.STALL_ENV}: stopped the {_name(role)} for {ms:g} ms at {at:g} s")
 
 
 def _check_full(
@@ -629,8 +652,11 @@ def summarize(
     law: str = "numpy",
     bus_desc: str = "",
     wall_s: float | None = None,
+    budget: verdict.Budget | None = None,
 ) -> dict:
-    """summary.json: the simulate --json keys from the rig and the bus log, plus checks."""
+    """summary.json: the simulate --json keys from the rig and the bus log, plus checks,
+    and `realtime`, the verdict on the run's timing (emulator/verdict.py); outside the
+    budget, the ride numbers are set aside under verdict.RIDE_NOT_VALID."""
     from can_hil.sim.metrics import rms, run_summary
     from can_hil.sim.metrics import summary as metrics_summary
     from can_hil.sim.plots import write_figures
@@ -708,6 +734,10 @@ def summarize(
         if p.exists():
             d[role] = json.loads(p.read_text())
     d["secoc"] = d.get("actuator", {}).get("secoc")  # None: the data path was not authenticated
+    d["realtime"] = verdict.judge(
+        verdict.load(out), {"bus": checks}, budget, checks.get("host_stalls")
+    )
+    verdict.set_aside(d, d["realtime"])
     (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
     rel = np.array([t for t, _, _ in log.released]) - (log.t0 or 0.0)
     emu = _Run(f"{ctrl.name} (emulated, {law})", rig, rel)
@@ -717,10 +747,50 @@ def summarize(
 
 
 def format_run(d: dict) -> str:
+    """The text form of summary.json.  Its first line is the real-time verdict; a run
+    outside its budget prints the verdict, the timing and the bus figures, never its
+    ride numbers nor their comparison with offline (they are not valid)."""
     c = d["bus_checks"]
-    lines = [
+    v = d["realtime"]
+    ident = (
         f"emulated run: controller {d['controller']} | {d['road']} | fault {d['fault']} | "
-        f"seed {d['seed']} | law {d['law']} | bus {d['bus']}",
+        f"seed {d['seed']} | law {d['law']} | bus {d['bus']}"
+    )
+    packets = (
+        f"  packets on the bus         {d['transmitted']} released / {d['sampled']} sampled "
+        f"(offline {d['offline_transmitted']}), {c['delivered_frames']} delivered, "
+        f"{c['lost']} lost, {c['duplicated']} duplicated, in order: {c['in_order']}"
+    )
+    bus = []
+    if "delay_min_s" in c:
+        bus.append(
+            f"  delivered delay            {c['delay_min_s'] * 1e3:.2f} .. "
+            f"{c['delay_max_s'] * 1e3:.2f} ms (bounds {c['tau_m_s'] * 1e3:.0f} .. "
+            f"{c['tau_M_s'] * 1e3:.0f} ms), {c['delays_out_of_bounds']} out of bounds"
+        )
+    if "host_stalls" in c:
+        hs = c["host_stalls"]
+        bus.append(
+            f"  host stalls ({hs['source']}) {hs['count']} over 1 ms, {hs['total_s'] * 1e3:.1f} ms "
+            f"in all, longest {hs['max_s'] * 1e3:.1f} ms; late deliveries during stalls "
+            f"{c['delays_late_during_stalls']}, unexplained out of bounds "
+            f"{c['delays_out_of_bounds_unexplained']}"
+        )
+    a = d.get("actuator", {})
+    if a:
+        bus.append(
+            f"  actuator rejected frames   {a.get('rejected', {})}; events {a.get('events', [])}"
+        )
+    bus.append(
+        f"  bus load                   {d['bus_load'].get('total_bus_load_percent', 0):.2f}"
+        " % of 500 kbit/s"
+    )
+    timing = [ln for ln in verdict.timing_lines(v) if not ln.startswith("  host stalls")]
+    if not v["kept"]:
+        return "\n".join(
+            [*verdict.headline(v), ident, packets, *bus, *timing, verdict.not_valid_line()]
+        )
+    ride = [
         f"  RMS body acceleration      {d['rms_accel_mps2']:.4f} m/s^2 (offline simulator "
         f"{d['offline_rms_accel_mps2']:.4f}, {d['rms_vs_offline_percent']:+.2f} %; passive "
         f"{d['passive_rms_accel_mps2']:.4f})",
@@ -739,40 +809,8 @@ def format_run(d: dict) -> str:
         f"  max suspension deflection  {d['max_suspension_deflection_m'] * 1e3:.2f} mm",
         f"  max normalized tyre load   {d['max_normalized_tyre_load']:.4f}",
         f"  max actuator force |uf|    {d['max_actuator_force_n']:.1f} N",
-        f"  packets on the bus         {d['transmitted']} released / {d['sampled']} sampled "
-        f"(offline {d['offline_transmitted']}), {c['delivered_frames']} delivered, "
-        f"{c['lost']} lost, {c['duplicated']} duplicated, in order: {c['in_order']}",
     ]
-    if "delay_min_s" in c:
-        lines.append(
-            f"  delivered delay            {c['delay_min_s'] * 1e3:.2f} .. "
-            f"{c['delay_max_s'] * 1e3:.2f} ms (bounds {c['tau_m_s'] * 1e3:.0f} .. "
-            f"{c['tau_M_s'] * 1e3:.0f} ms), {c['delays_out_of_bounds']} out of bounds"
-        )
-    if "host_stalls" in c:
-        hs = c["host_stalls"]
-        lines.append(
-            f"  host stalls ({hs['source']}) {hs['count']} over 1 ms, {hs['total_s'] * 1e3:.1f} ms "
-            f"in all, longest {hs['max_s'] * 1e3:.1f} ms; late deliveries during stalls "
-            f"{c['delays_late_during_stalls']}, unexplained out of bounds "
-            f"{c['delays_out_of_bounds_unexplained']}"
-        )
-    a = d.get("actuator", {})
-    if a:
-        t = a.get("timing", {})
-        lines.append(
-            f"  actuator step lateness     median {t.get('jitter_median_ms', 0):.3f} ms, "
-            f"p99 {t.get('jitter_p99_ms', 0):.3f} ms, max {t.get('jitter_max_ms', 0):.3f}"
-            f" ms, {t.get('deadline_misses', 0)} deadline misses"
-        )
-        lines.append(
-            f"  actuator rejected frames   {a.get('rejected', {})}; events {a.get('events', [])}"
-        )
-    lines.append(
-        f"  bus load                   {d['bus_load'].get('total_bus_load_percent', 0):.2f}"
-        " % of 500 kbit/s"
-    )
-    return "\n".join(lines)
+    return "\n".join([*verdict.headline(v), ident, *ride, packets, *bus, *timing])
 
 
 def clean_dir(p: Path) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -34,6 +35,17 @@ def try_realtime(role: str, priority: int | None = None) -> bool:
         return False
 
 
+def leave_realtime() -> None:
+    """Back to the normal scheduler once a node's real-time loop is over: its record
+    writing must not hold a CPU at SCHED_FIFO priority while another node still runs
+    its last steps (on a 2-CPU host that starved the rig's last step for 100 ms)."""
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass
+
+
 now = time.monotonic
 
 
@@ -58,11 +70,73 @@ def sleep_until(deadline: float, spin_s: float | None = None) -> float:
     return t
 
 
+def timing_stats(
+    late_s: np.ndarray | list[float], cpu_s: np.ndarray | list[float], deadline_s: float
+) -> dict[str, float | int]:
+    """The figures of a node's timing record: lateness of its step starts (ms), deadline
+    misses (late by more than deadline_s), and CPU time per step (us, thread CPU time;
+    NaN entries, steps not measured, are left out)."""
+    lat = np.asarray(late_s, dtype=float)
+    cpu = np.asarray(cpu_s, dtype=float)
+    cpu = cpu[np.isfinite(cpu)]
+    if lat.size == 0:
+        return {"steps": 0}
+    d: dict[str, float | int] = {
+        "steps": int(lat.size),
+        "jitter_median_ms": float(np.median(lat) * 1e3),
+        "jitter_p99_ms": float(np.percentile(lat, 99) * 1e3),
+        "jitter_max_ms": float(lat.max() * 1e3),
+        "deadline_misses": int(np.sum(lat > deadline_s)),
+        "deadline_s": deadline_s,
+    }
+    if cpu.size:
+        d.update(
+            {
+                "cpu_median_us": float(np.median(cpu) * 1e6),
+                "cpu_p99_us": float(np.percentile(cpu, 99) * 1e6),
+                "cpu_max_us": float(cpu.max() * 1e6),
+            }
+        )
+    return d
+
+
+TIMING_FILE = "timing-{role}-{pid}.npz"
+
+
+def save_timing(
+    out: Path,
+    role: str,
+    late_s: np.ndarray | list[float],
+    cpu_s: np.ndarray | list[float],
+    period_s: float,
+    what: str = "step start",
+) -> Path:
+    """A node's timing record beside its other files: out/timing-<role>-<pid>.npz.
+
+    late_s: lateness (s) of each step start (or, `what`, of each send) against its
+    due time on CLOCK_MONOTONIC; cpu_s: this thread's CPU time (s) per step (NaN:
+    not measured); period_s: the node's step.  emulator/verdict.py judges these."""
+    p = out / TIMING_FILE.format(role=role, pid=os.getpid())
+    tmp = p.with_name(p.name + ".tmp.npz")  # a reader never sees half a file
+    np.savez(
+        tmp,
+        role=np.array(role),
+        what=np.array(what),
+        period_s=np.array(float(period_s)),
+        late_s=np.asarray(late_s, dtype=np.float32),
+        cpu_s=np.asarray(cpu_s, dtype=np.float32),
+    )
+    os.replace(tmp, p)
+    return p
+
+
 class StepClock:
     """Step k is due at t0 + k dt.  wait() returns the step to run now.
 
     A late process runs every step it missed, in order (the plant and the
-    controller keep their exact step time); each step's lateness is logged.
+    controller keep their exact step time); each step's lateness is logged,
+    and the thread CPU time (time.thread_time) from its start to the next
+    wait(): the step's own work, without the sleep.
     """
 
     def __init__(self, t0: float, dt: float, max_log: int = 2_000_000) -> None:
@@ -70,37 +144,41 @@ class StepClock:
         self.k = 0
         self.woke = t0
         self.late = np.zeros(min(max_log, 1 << 16))
+        self.cpu = np.full(self.late.size, np.nan)
         self.n = 0
         self.max_log = max_log
+        self._cpu0: float | None = None  # thread CPU time (s) when the logged step began
 
     def due(self, k: int) -> float:
         return self.t0 + k * self.dt
 
     def wait(self) -> int:
-        """Block until step self.k is due; record its lateness (s); return k and advance."""
+        """Block until step self.k is due; record its lateness (s) and the previous
+        step's CPU time (s); return k and advance."""
+        if self._cpu0 is not None:
+            self.cpu[self.n - 1] = time.thread_time() - self._cpu0
+            self._cpu0 = None
         d = self.due(self.k)
         self.woke = sleep_until(d)
         late = self.woke - d
         if self.n >= self.late.size and self.late.size < self.max_log:
-            self.late = np.resize(self.late, min(self.late.size * 2, self.max_log))
+            size = min(self.late.size * 2, self.max_log)
+            self.late = np.resize(self.late, size)
+            self.cpu = np.concatenate([self.cpu, np.full(size - self.cpu.size, np.nan)])
         if self.n < self.late.size:
             self.late[self.n] = late
             self.n += 1
+            self._cpu0 = time.thread_time()
         k = self.k
         self.k += 1
         return k
 
     def stats(self, deadline_s: float | None = None) -> dict[str, float | int]:
-        """Lateness of step starts (ms) and deadline misses (late by more than one step)."""
-        lat = self.late[: self.n]
+        """Lateness of step starts (ms), deadline misses (late by more than one step)
+        and CPU time per step (us; the last step's is not measured)."""
         lim = self.dt if deadline_s is None else deadline_s
-        if lat.size == 0:
-            return {"steps": 0}
-        return {
-            "steps": int(lat.size),
-            "jitter_median_ms": float(np.median(lat) * 1e3),
-            "jitter_p99_ms": float(np.percentile(lat, 99) * 1e3),
-            "jitter_max_ms": float(lat.max() * 1e3),
-            "deadline_misses": int(np.sum(lat > lim)),
-            "deadline_s": lim,
-        }
+        return timing_stats(self.late[: self.n], self.cpu[: self.n], lim)
+
+    def save(self, out: Path, role: str) -> Path:
+        """This clock's record as out/timing-<role>-<pid>.npz (save_timing)."""
+        return save_timing(out, role, self.late[: self.n], self.cpu[: self.n], self.dt)

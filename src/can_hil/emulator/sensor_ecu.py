@@ -22,7 +22,14 @@ from can_hil.can.bus import open_bus
 from can_hil.control.controller import Controller
 from can_hil.control.trigger import EventTrigger
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from can_hil.emulator.realtime import now, sleep_until, try_realtime
+from can_hil.emulator.realtime import (
+    leave_realtime,
+    now,
+    save_timing,
+    sleep_until,
+    timing_stats,
+    try_realtime,
+)
 from can_hil.emulator.rigio import attach_rig
 from can_hil.model.scenario import Scenario
 
@@ -41,6 +48,8 @@ def run_sensor(
     io = attach_rig(shm, corner=corner)
     released: list[int] = []
     late = []
+    woke_late: list[float] = []  # s: wake-up lateness of each sample's start
+    cpu: list[float] = []  # s: thread CPU time of each sample's work
     off_step = 0
     last_seq: int | None = None
     alive_every = max(1, round(ALIVE_PERIOD_S / h))
@@ -65,7 +74,8 @@ def run_sensor(
             log(role, f"joining run {run_id} at sample {i0}")
         for i in range(i0, n_samples):
             due = t0 + i * h
-            sleep_until(due)
+            woke_late.append(sleep_until(due) - due)
+            c0 = time.thread_time()
             # wait for the rig's step i*sps (it runs half a step after the due time)
             deadline = due + 5 * sc.step_s
             while (p := io.read_plant()).k < i * sps and now() < deadline:
@@ -97,7 +107,9 @@ def run_sensor(
             if stopped:
                 break
             if i % 50 == 0:
-                _report(out, run_id, trig, released, late, stopped, off_step, corner)
+                tm = (woke_late, cpu, sc.step_s, h)
+                _report(out, run_id, trig, released, late, stopped, off_step, corner, tm)
+            cpu.append(time.thread_time() - c0)
         if trig.sampled:  # a last heartbeat: the bus log then tells how many were sampled
             bus.send(
                 tx(
@@ -111,8 +123,10 @@ def run_sensor(
                     )
                 )
             )
+    leave_realtime()
     io.close()
-    _report(out, run_id, trig, released, late, stopped, off_step, corner)
+    tm = (woke_late, cpu, sc.step_s, h)
+    _report(out, run_id, trig, released, late, stopped, off_step, corner, tm, final=True)
     log(role, f"done: {trig.released} of {trig.sampled} samples released")
     return 0
 
@@ -126,10 +140,22 @@ def _report(
     stopped: bool,
     off_step: int,
     corner: str | None = None,
+    timing: tuple[list[float], list[float], float, float] | None = None,
+    final: bool = False,
 ) -> None:
-    """sensor-<pid>.json (a corner's: sensor-<corner>-<pid>.json), rewritten every second:
-    a killed ECU leaves its counts behind."""
+    """sensor-<pid>.json (a corner's: sensor-<corner>-<pid>.json) and its timing record
+    (timing-sensor[-<corner>]-<pid>.npz), rewritten every second: a killed ECU leaves its
+    counts behind.  timing: (wake-up lateness of each sample's start (s), CPU time of
+    each sample's work (s), the deadline (s): the rig's step, a later wake-up reads a
+    later plant step; the sampling period h, s); its figures go in the json of the final
+    report only (they cost CPU time in the loop)."""
     lat = np.array(late)
+    extra = {}
+    if timing is not None:
+        woke, cpu, deadline, period = timing
+        if final:
+            extra["timing"] = timing_stats(np.array(woke), np.array(cpu), deadline)
+        save_timing(out, "sensor" if corner is None else f"sensor-{corner}", woke, cpu, period)
     tag = "" if corner is None else f"{corner}-"
     write_json(
         out / f"sensor-{tag}{os.getpid()}.json",
@@ -146,6 +172,7 @@ def _report(
             },
             "stopped_early": stopped,
             "samples_not_at_their_step": off_step,
+            **extra,
         },
     )
 

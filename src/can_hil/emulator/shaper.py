@@ -22,10 +22,12 @@ from __future__ import annotations
 import bisect
 import csv
 import os
+import time
 from collections import deque
 from pathlib import Path
 
 import can
+import numpy as np
 
 from can_hil.can import frames as fr
 from can_hil.can import secured, sequence
@@ -40,7 +42,14 @@ from can_hil.emulator.node import (
     wait_for_start,
     write_json,
 )
-from can_hil.emulator.realtime import now, sleep_until, try_realtime
+from can_hil.emulator.realtime import (
+    leave_realtime,
+    now,
+    save_timing,
+    sleep_until,
+    timing_stats,
+    try_realtime,
+)
 from can_hil.model.network import CanBusConfig
 
 # at import, before READY: imported at the first corner's frame it cost 30-50 ms and
@@ -195,6 +204,8 @@ def run_shaper(
         rows: list[tuple[int, float, float, float, float, int]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False
+        cpu: list[float] = []  # s: thread CPU time of each loop iteration
+        c_prev = time.thread_time()
 
         def take(msg: can.Message) -> bool:
             """Offer a received frame to the shaper; True for RunControl STOP or ABORT."""
@@ -206,6 +217,9 @@ def run_shaper(
             return False
 
         while True:
+            c = time.thread_time()
+            cpu.append(c - c_prev)
+            c_prev = c
             # 1. take in everything that has arrived (never starve reception under load)
             while (msg := bus.recv(timeout=0)) is not None:
                 if take(msg):
@@ -226,6 +240,7 @@ def run_shaper(
             msg = bus.recv(timeout=timeout)
             if msg is not None and take(msg):
                 stopping, end = True, now()
+    leave_realtime()
     if out is not None:
         with open(out / "shaper_delays.csv", "w", newline="") as f:
             wr = csv.writer(f)
@@ -241,6 +256,8 @@ def run_shaper(
             )
             wr.writerows(rows)
         act = [r[3] for r in rows]
+        late = [r[3] - r[4] for r in rows]  # s: each send after its due time
+        save_timing(out, "shaper", late, cpu, float("nan"), what="send")
         write_json(
             out / "shaper.json",
             {
@@ -258,6 +275,9 @@ def run_shaper(
                 "seed": seed,
                 "sched_fifo": rt_sched,
                 "guard_s": GUARD_S,
+                # each send's lateness against its due time (a miss: later than the guard)
+                # and the CPU time of each loop iteration
+                "timing": timing_stats(np.array(late), np.array(cpu), GUARD_S),
                 "delay_law": sh.report(max(0.0, now() - t0)),
             },
         )

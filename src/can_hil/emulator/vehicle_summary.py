@@ -5,7 +5,9 @@ computed from the rig's series (rig.npz) and, for packets, the bus log; added: t
 checks per corner (delivery.delivery_check on each corner's frames), the bus load per
 frame, whether each corner's released frames are exactly its own sensor ECU's
 releases, and the same scenario and seeds through the offline simulator
-(`rms_vs_offline_percent`: heave and pitch RMS, emulated against offline, %).
+(`rms_vs_offline_percent`: heave and pitch RMS, emulated against offline, %), and
+`realtime`, the verdict on the run's timing (emulator/verdict.py): outside its budget
+the ride numbers are set aside under verdict.RIDE_NOT_VALID.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 from can_hil import jsonsafe
 from can_hil.can import buslog
 from can_hil.control.controller import Controller
-from can_hil.emulator import delivery, stallmon
+from can_hil.emulator import delivery, stallmon, verdict
 from can_hil.model.scenario import Scenario
 from can_hil.sim.metrics import rms
 from can_hil.sim.vehicle import CORNERS, VehicleResult, corner_seeds, simulate_vehicle
@@ -43,6 +45,7 @@ def summarize_vehicle(
     law: str = "numpy",
     bus_desc: str = "",
     wall_s: float | None = None,
+    budget: verdict.Budget | None = None,
 ) -> dict[str, Any]:
     from can_hil.sim.simulate import network_bounds
 
@@ -138,6 +141,9 @@ def summarize_vehicle(
         for c in CORNERS
         if (out / f"actuator-{c}.json").exists()
     }
+    hs = next((ch["host_stalls"] for ch in checks.values() if "host_stalls" in ch), None)
+    d["realtime"] = verdict.judge(verdict.load(out), checks, budget, hs)
+    verdict.set_aside(d, d["realtime"])
     (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
     return d
 
@@ -199,43 +205,60 @@ def _delay_rows(net: dict[str, Any], which: str) -> list[str]:
 
 
 def format_vehicle_run(d: dict[str, Any]) -> str:
-    """The text form: every number with its unit; the source in the first line."""
-    o, pc = d["offline"], d["rms_vs_offline_percent"]
-    lines = [
+    """The text form: every number with its unit; the real-time verdict in the first
+    line, the source in the second.  A run outside its budget prints the verdict, the
+    timing and the bus figures, never its ride numbers nor their comparison with
+    offline (they are not valid)."""
+    v = d["realtime"]
+    ident = (
         f"emulated full-vehicle run: controller {d['controller']} | {d['road']} | fault "
         f"{d['fault']} | seed {d['seed']} (delay seeds {d['delay_seeds']}) | law {d['law']} | "
-        f"bus {d['bus']}",
-        f"  heave RMS   {d['heave_rms_mps2']:.4f} m/s^2 (offline {o['heave_rms_mps2']:.4f}, "
-        f"{pc['heave']:+.2f} %; passive {d['passive_heave_rms_mps2']:.4f}), max "
-        f"{d['heave_max_mps2']:.4f} m/s^2 (offline {o['heave_max_mps2']:.4f})",
-        f"  pitch RMS   {d['pitch_rms_radps2']:.4f} rad/s^2 (offline {o['pitch_rms_radps2']:.4f}, "
-        f"{pc['pitch']:+.2f} %; passive {d['passive_pitch_rms_radps2']:.4f}), max "
-        f"{d['pitch_max_radps2']:.4f} rad/s^2 (offline {o['pitch_max_radps2']:.4f})",
-        f"  roll RMS    {d['roll_rms_radps2']:.4f} rad/s^2 (offline {o['roll_rms_radps2']:.4f})",
-    ]
+        f"bus {d['bus']}"
+    )
     load = d["bus_load"].get("bus_load_percent", {})
     nan = float("nan")
-    for c, cd in d["corners"].items():
-        ch = d["bus_checks"][c]
-        lines.append(
-            f"  {c}: packets {cd['transmitted']} / {cd['sampled']} sampled (offline "
-            f"{o['transmitted_per_corner'][c]}), {ch['lost']} lost, {ch['duplicated']} dup, "
-            f"in order {ch['in_order']}, delay "
+    ride: list[str] = []
+    corner_lines = []
+    for c, ch in d["bus_checks"].items():
+        line = (
+            f"  {c}: packets {ch['released_frames']} released, {ch['lost']} lost, "
+            f"{ch['duplicated']} dup, in order {ch['in_order']}, delay "
             f"{ch.get('delay_min_s', nan) * 1e3:.2f}..{ch.get('delay_max_s', nan) * 1e3:.2f} ms"
             f" ({ch.get('delays_out_of_bounds', 0)} out of [{ch.get('tau_m_s', 0) * 1e3:.0f}, "
-            f"{ch.get('tau_M_s', 0) * 1e3:.0f}] ms), own sensor only "
-            f"{d['released_by_own_sensor'][c]}; max defl "
-            f"{cd['max_suspension_deflection_m'] * 1e3:.2f} mm, tyre load "
-            f"{cd['max_normalized_tyre_load']:.3f}, force {cd['max_applied_force_n']:.0f} N"
+            f"{ch.get('tau_M_s', 0) * 1e3:.0f}] ms, {verdict.unexplained(ch)} unexplained), own "
+            f"sensor only {d['released_by_own_sensor'][c]}"
         )
+        if v["kept"]:
+            cd, o = d["corners"][c], d["offline"]
+            line += (
+                f"; {cd['sampled']} sampled (offline {o['transmitted_per_corner'][c]} "
+                f"released); max defl {cd['max_suspension_deflection_m'] * 1e3:.2f} mm, tyre "
+                f"load {cd['max_normalized_tyre_load']:.3f}, force "
+                f"{cd['max_applied_force_n']:.0f} N"
+            )
+        corner_lines.append(line)
+    if v["kept"]:
+        o, pc = d["offline"], d["rms_vs_offline_percent"]
+        ride = [
+            f"  heave RMS   {d['heave_rms_mps2']:.4f} m/s^2 (offline {o['heave_rms_mps2']:.4f}, "
+            f"{pc['heave']:+.2f} %; passive {d['passive_heave_rms_mps2']:.4f}), max "
+            f"{d['heave_max_mps2']:.4f} m/s^2 (offline {o['heave_max_mps2']:.4f})",
+            f"  pitch RMS   {d['pitch_rms_radps2']:.4f} rad/s^2 (offline "
+            f"{o['pitch_rms_radps2']:.4f}, {pc['pitch']:+.2f} %; passive "
+            f"{d['passive_pitch_rms_radps2']:.4f}), max {d['pitch_max_radps2']:.4f} rad/s^2 "
+            f"(offline {o['pitch_max_radps2']:.4f})",
+            f"  roll RMS    {d['roll_rms_radps2']:.4f} rad/s^2 (offline "
+            f"{o['roll_rms_radps2']:.4f})",
+        ]
+    lines = [*verdict.headline(v), ident, *ride, *corner_lines]
     lines.append(
         f"  bus load    {d['bus_load'].get('total_bus_load_percent', 0):.2f} % of 500 kbit/s: "
-        + ", ".join(f"{k} {v:.2f} %" for k, v in load.items())
+        + ", ".join(f"{k} {x:.2f} %" for k, x in load.items())
     )
     net = d.get("network")
     if net is not None:
         lines += _delay_rows(net, "measured") + _delay_rows(net, "modeled")
-        on = o.get("network")
+        on = d.get("offline", {}).get("network")
         if on is not None:
             rows = format_delays(on["corners"], "offline")
             lines += [f"  {k:<20}  {v}" for k, v in rows]
@@ -243,4 +266,7 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
         mb = net.get("modeled_bus_load")
         if mb is not None:
             lines.append(f"  modeled bus load    {100 * mb:.2f} % (background + every frame seen)")
+    lines += verdict.timing_lines(v)
+    if not v["kept"]:
+        lines.append(verdict.not_valid_line())
     return "\n".join(lines)
