@@ -22,6 +22,7 @@ from can_hil.can import buslog
 from can_hil.can import frames as fr
 from can_hil.can.netns import list_netns
 from can_hil.emulator import delivery, stallmon
+from rt_verdict import check_exit, ride_numbers
 
 pytestmark = [
     pytest.mark.netns,
@@ -33,10 +34,12 @@ ENV = {**os.environ, "CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "239.74.16
 TAU_M, TAU_M_MAX, H = 0.010, 0.050, 0.020
 
 
-def run_cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+def run_cli(
+    *args: str, timeout: float = 120, env: dict | None = None
+) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "can_hil.cli", *args],
-        env=ENV,
+        env={**ENV, **(env or {})},
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -62,8 +65,10 @@ def bump_run(tmp_path_factory):
     p = run_cli(
         "run", "--scenario", "bump", "--controller", "paper", "--out", str(out), "--quiet", "--json"
     )
-    assert p.returncode == 0, p.stderr
-    return out, json.loads(p.stdout), p
+    assert p.returncode in (0, 3), p.stderr
+    s = json.loads(p.stdout)
+    check_exit(p.returncode, s)
+    return out, s, p
 
 
 def test_bump_bus_log_shows_only_released_samples_delivered_in_bounds(bump_run):
@@ -90,7 +95,12 @@ def test_bump_bus_log_shows_only_released_samples_delivered_in_bounds(bump_run):
 
 
 def test_bump_rig_matches_offline_and_beats_passive(bump_run):
-    out, s, _ = bump_run
+    out, s, p = bump_run
+    a = json.loads((out / "actuator.json").read_text())
+    assert a["rejected"] == {} and a["events"] == [] and a["missing_history"] == 0
+    assert a["accepted_samples"] <= len(buslog.read(out / "bus.log").released)
+    assert s["samples_due_not_reached"] == []
+    ride_numbers(s, p.returncode)  # a run that did not keep real time proves nothing here
     rig = np.load(out / "rig.npz")
     rms = float(np.sqrt(np.mean(rig["accel"] ** 2)))
     # the offline figure is recomputed here, not taken from the run's own summary
@@ -112,10 +122,6 @@ def test_bump_rig_matches_offline_and_beats_passive(bump_run):
     assert s["replay"] == rp
     assert rms < s["passive_rms_accel_mps2"]
     assert rig["t"].size == 10_000
-    a = json.loads((out / "actuator.json").read_text())
-    assert a["rejected"] == {} and a["events"] == [] and a["missing_history"] == 0
-    assert a["accepted_samples"] <= len(buslog.read(out / "bus.log").released)
-    assert s["samples_due_not_reached"] == []
 
 
 def test_bump_run_folder_and_cleanup(bump_run):
@@ -133,6 +139,9 @@ def test_bump_run_folder_and_cleanup(bump_run):
     rows = (out / "shaper_delays.csv").read_text().strip().splitlines()
     assert len(rows) - 1 == s["transmitted"]
     assert_cleaned_up(out)  # the namespace and the rig I/O block are gone
+    for key in ("controller", "sampled", "transmitted", "transmission_rate", "realtime"):
+        assert key in s
+    ride = s if s["realtime"]["kept"] else s["ride_not_valid"]  # set aside when not kept
     for key in (
         "controller",
         "rms_accel_mps2",
@@ -144,7 +153,7 @@ def test_bump_run_folder_and_cleanup(bump_run):
         "max_normalized_tyre_load",
         "max_actuator_force_n",
     ):
-        assert key in s
+        assert key in ride
 
 
 def test_dump_and_busload_decode_the_log(bump_run):
@@ -180,7 +189,7 @@ def test_bad_frames_and_dead_sensor_never_reach_the_controller(tmp_path):
         "--inject",
         "kill-sensor@4:6",
     )
-    assert p.returncode == 0, p.stderr
+    check_exit(p.returncode, json.loads(p.stdout))
     a = json.loads((tmp_path / "actuator.json").read_text())
     rej = a["rejected"]
     for kind in (
@@ -327,8 +336,8 @@ def test_secoc_bump_with_attacks(tmp_path, bump_run):
         "--inject",
         "attacks@0.3",
     )
-    assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
+    check_exit(p.returncode, d)
     sec = d["secoc"]
     rej = sec["rejected"]
     # forged (next counter/Seq/FV), tampered and spoofed heartbeat fail the MAC; the replay
@@ -342,12 +351,15 @@ def test_secoc_bump_with_attacks(tmp_path, bump_run):
     assert d["samples_due_not_reached"] == [], d["actuator"]
     assert d["actuator"]["accepted_samples"] <= d["sensor_released"], d["actuator"]
     assert d["bus_checks"]["lost"] == 0
-    rms0 = bump_run[1]["rms_accel_mps2"]
-    assert abs(d["rms_accel_mps2"] / rms0 - 1) < 0.02, (d["rms_accel_mps2"], rms0)
     # the log shows the authenticated frames as CAN FD
     fd = [m for m in can.CanutilsLogReader(str(tmp_path / "bus.log")) if m.is_fd]
     assert {m.arbitration_id for m in fd} >= {0x080, 0x081, 0x090}
     assert all(len(m.data) == 20 for m in fd if m.arbitration_id in (0x080, 0x081, 0x090))
+    # the RMS against the unauthenticated run: both runs must have kept real time
+    ride_numbers(bump_run[1], bump_run[2].returncode)
+    ride_numbers(d, p.returncode)
+    rms0 = bump_run[1]["rms_accel_mps2"]
+    assert abs(d["rms_accel_mps2"] / rms0 - 1) < 0.02, (d["rms_accel_mps2"], rms0)
 
 
 def test_secoc_sensor_restart_resynchronises(tmp_path):
@@ -370,8 +382,8 @@ def test_secoc_sensor_restart_resynchronises(tmp_path):
         "--inject",
         "kill-sensor@4:5",
     )
-    assert p.returncode == 0, p.stderr
     d = json.loads(p.stdout)
+    check_exit(p.returncode, d)
     assert d["secoc"]["rejected"] == {}, d["secoc"]
     ev = d["actuator"]["events"]
     assert [e[1] for e in ev] == ["enter_safe", "exit_safe"], ev
@@ -394,6 +406,44 @@ def test_secoc_sensor_restart_resynchronises(tmp_path):
     )
     lost = d["samples_due_not_reached"]
     assert all(q >= first_after for q in lost) and len(lost) <= SampleGate.RESYNC_AFTER, lost
+
+
+def test_a_node_stopped_past_its_deadlines_makes_the_run_say_so(tmp_path):
+    """The actuator ECU stopped for 30 ms at 1.5 s (CAN_HIL_TEST_STALL: SIGSTOP, then
+    SIGCONT) misses 30 deadlines of 1 ms by up to 30 ms, whatever the host's speed: the
+    run must end with exit status 3, its first line the verdict naming the actuator,
+    and no ride number printed or left among the results of summary.json."""
+    p = run_cli(
+        "run",
+        "--controller",
+        "paper",
+        "--duration",
+        "3",
+        "--out",
+        str(tmp_path),
+        env={"CAN_HIL_TEST_STALL": "actuator@1.5:30"},
+    )
+    assert p.returncode == 3, p.stderr
+    assert "stopped the actuator ECU for 30 ms" in p.stderr, p.stderr
+    assert "not in real time: exit status 3" in p.stderr
+    lines = p.stdout.splitlines()
+    assert lines[0].startswith("verdict: not in real time: the ride numbers of this run are not")
+    s = json.loads((tmp_path / "summary.json").read_text())
+    v = s["realtime"]
+    assert v["verdict"] == "not in real time" and not v["kept"]
+    act = v["nodes"]["actuator"]
+    assert act["late_max_ms"] >= 25.0 and act["late_over_hard_ms"] >= 20, act
+    reason = next(r for r in v["reasons"] if r.startswith("actuator: "))
+    assert f"worst {act['late_max_ms']:.1f} ms" in reason
+    assert f"  - {reason}" in lines  # the reasons follow the verdict
+    # the timing figures are printed, the comparison with offline is not
+    assert any(ln.split()[:1] == ["actuator"] for ln in lines if ln.startswith("    "))
+    assert "RMS body acceleration" not in p.stdout and "offline simulator" not in p.stdout
+    assert "ride numbers: not valid" in p.stdout
+    assert "rms_vs_offline_percent" not in s and "rms_accel_mps2" not in s
+    assert s["ride_not_valid"]["rms_vs_offline_percent"] is not None
+    check_exit(p.returncode, s)
+    assert_cleaned_up(tmp_path)
 
 
 def test_secoc_needs_a_key(tmp_path):
