@@ -26,12 +26,18 @@ def check_exit(returncode: int, summary: dict[str, Any]) -> None:
     assert bool(v["reasons"]) == (not v["kept"]), v
 
 
-def ride_numbers(summary: dict[str, Any], returncode: int) -> dict[str, Any]:
-    """The summary, for a test about to compare its ride numbers with offline; xfails
-    (with the run's own reasons) when the run did not keep real time."""
-    check_exit(returncode, summary)
+def require_real_time(summary: dict[str, Any]) -> None:
+    """xfail, with the run's own reasons, when the run did not keep real time."""
     v = summary["realtime"]
     if not v["kept"]:
         assert "rms_vs_offline_percent" not in summary
         pytest.xfail(f"{verdict.NOT_KEPT}: " + "; ".join(v["reasons"]))
+
+
+def ride_numbers(summary: dict[str, Any], returncode: int) -> dict[str, Any]:
+    """The summary, for a test about to compare its ride numbers with offline (its exit
+    status checked against its verdict); xfails (with the run's own reasons) when the
+    run did not keep real time."""
+    check_exit(returncode, summary)
+    require_real_time(summary)
     return summary

@@ -18,6 +18,7 @@ import pytest
 
 from can_hil.can import buslog
 from can_hil.emulator import delivery, stallmon
+from rt_verdict import check_exit
 
 pytestmark = [
     pytest.mark.netns,
@@ -57,7 +58,7 @@ def test_bump_on_the_bus_model_delivers_within_the_analysed_bound(tmp_path):
     sc = _scenario(tmp_path, "[road]\ntype = 'bump'\nspeed_kmh = 30.0", 10.0)
     out = tmp_path / "run"
     p = run_cli("run", "--scenario", str(sc), "--out", str(out), "--quiet", "--json")
-    assert p.returncode == 0, p.stderr
+    check_exit(p.returncode, json.loads(p.stdout))
     sh = json.loads((out / "shaper.json").read_text())
     law = sh["delay_law"]
     assert law["law"] == "canbus" and sh["dropped"].get("tx_timeout", 0) == 0
@@ -89,7 +90,7 @@ def test_a_flood_starves_the_data_path_safe_state_then_recovery(tmp_path):
     sc = _scenario(tmp_path, road, 8.0)
     out = tmp_path / "run"
     p = run_cli("run", "--scenario", str(sc), "--inject", "flood@2:4", "--out", str(out), "--quiet")
-    assert p.returncode == 0, p.stderr
+    check_exit(p.returncode, json.loads((out / "summary.json").read_text()))
     sh = json.loads((out / "shaper.json").read_text())
     assert sh["delay_law"]["modeled_frames"]["0x000"] > 1000  # the flood, on the model
     assert sh["dropped"].get("tx_timeout", 0) > 30  # samples aborted, not delivered stale

@@ -24,6 +24,7 @@ from can_hil.can import buslog
 from can_hil.can import frames as fr
 from can_hil.can.netns import list_netns
 from can_hil.emulator import delivery, stallmon
+from rt_verdict import check_exit, ride_numbers
 
 pytestmark = [
     pytest.mark.netns,
@@ -53,8 +54,10 @@ def car_run(tmp_path_factory):
         text=True,
     )
     stdout, stderr = proc.communicate(timeout=180)
-    assert proc.returncode == 0, stderr
-    return out, json.loads(stdout), stderr, proc.pid
+    assert proc.returncode in (0, 3), stderr
+    s = json.loads(stdout)
+    check_exit(proc.returncode, s)
+    return out, s, stderr, proc
 
 
 def test_the_analysis_is_reported_per_corner_before_the_run(car_run):
@@ -131,7 +134,10 @@ def test_a_lower_identifier_of_the_same_instant_goes_first(car_run):
 
 
 def test_heave_and_pitch_match_the_offline_full_car_on_the_model(car_run):
-    out, s, _, _ = car_run
+    """Within 2 % of the offline full car on the bus model, on a run that kept real
+    time; a run that did not says so and the test reports its reasons."""
+    out, s, _, proc = car_run
+    ride_numbers(s, proc.returncode)  # a run that did not keep real time proves nothing here
     rig = np.load(out / "rig.npz")
     from can_hil.control import controller
     from can_hil.model.scenario import load
@@ -143,13 +149,14 @@ def test_heave_and_pitch_match_the_offline_full_car_on_the_model(car_run):
     assert off.network is not None  # the offline run was on the bus model as well
     for j, key in ((0, "heave"), (1, "pitch")):
         emu, ref = rms(rig["acc"][:, j]), rms(off.acc[:, j])
-        assert abs(emu / ref - 1) < 0.05, (key, emu, ref)
+        assert abs(emu / ref - 1) < 0.02, (key, emu, ref)
         assert s["rms_vs_offline_percent"][key] == pytest.approx(100 * (emu / ref - 1))
     assert s["offline"]["network"]["corners"]["RR"]["delays_out_of_bounds"] == 0
 
 
 def test_clean_shutdown(car_run):
-    out, s, _, pid = car_run
+    out, s, _, proc = car_run
+    pid = proc.pid
     ns = s["bus"].rpartition("network namespace ")[2]
     assert ns.startswith("canhil-") and ns not in list_netns()
     assert not [p for p in Path("/dev/shm").glob(f"canhil-{pid}-*")]

@@ -22,6 +22,7 @@ from can_hil.can import buslog
 from can_hil.can import frames as fr
 from can_hil.can.netns import list_netns
 from can_hil.emulator import delivery, stallmon
+from rt_verdict import check_exit, ride_numbers
 
 pytestmark = [
     pytest.mark.netns,
@@ -81,8 +82,10 @@ def car_run(tmp_path_factory):
     )
     stdout, stderr = proc.communicate(timeout=180)
     p = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-    assert p.returncode == 0, p.stderr
-    return out, json.loads(p.stdout), p, proc.pid
+    assert p.returncode in (0, 3), p.stderr
+    s = json.loads(p.stdout)
+    check_exit(p.returncode, s)
+    return out, s, p, proc.pid
 
 
 def test_every_corner_delivered_once_in_order_in_bounds(car_run):
@@ -124,15 +127,30 @@ def test_each_corner_released_by_its_own_sensor_only(car_run):
         on_bus = [q for _, q, _ in log.corner_released[c]]
         assert on_bus == sj["released_seq"], c
         assert s["released_by_own_sensor"][c] is True
-        assert s["corners"][c]["transmitted"] == len(on_bus)
+        corners = s["corners"] if s["realtime"]["kept"] else s["ride_not_valid"]["corners"]
+        assert corners[c]["transmitted"] == len(on_bus)
         seen.add(tuple(on_bus))
     assert len(seen) == 4  # four triggers deciding on their own corner's y
 
 
 def test_heave_and_pitch_match_the_offline_full_car(car_run):
-    out, s, _, _ = car_run
+    """Within 2 % of the offline full car, on a run that kept real time; a run that did
+    not says so (exit 3, its ride numbers set aside) and the test reports its reasons."""
+    out, s, p, _ = car_run
     rig = np.load(out / "rig.npz")
     assert rig["t"].size == 10_000 and rig["acc"].shape == (10_000, 3)
+    # the rig applied each corner's own commands (values its loop computed, exactly: the
+    # rig I/O carries float64), or zero (a stale command, the power stage's watchdog);
+    # another corner's commands almost never match (checked against the next corner's)
+    for j, c in enumerate(fr.CORNERS):
+        mine = [np.load(out / f"actuator-{k}.npz")["u"] for k in (c, fr.CORNERS[(j + 1) % 4])]
+        ru = rig["u"][:, j]
+        own, other = (np.isin(ru, u) | (ru == 0.0) for u in mine)
+        assert np.mean(own) > 0.999 and np.mean(other) < 0.2, (c, np.mean(own), np.mean(other))
+        assert np.max(np.abs(ru)) > 100.0  # N: the corner was actively controlled
+    load_ = s["bus_load"]["bus_load_percent"]
+    assert all(fr.corner_name(fr.SENSOR_SAMPLE, c) in load_ for c in fr.CORNERS)
+    s = ride_numbers(s, p.returncode)  # a run that did not keep real time proves nothing here
     # the offline figures are recomputed here, not taken from the run's own summary
     from can_hil.commands.options import is_full
     from can_hil.control import controller
@@ -146,23 +164,12 @@ def test_heave_and_pitch_match_the_offline_full_car(car_run):
     pas = simulate_vehicle(sc, None)
     for j, key in ((0, "heave"), (1, "pitch")):
         emu, ref = rms(rig["acc"][:, j]), rms(off.acc[:, j])
-        assert abs(emu / ref - 1) < 0.05, (key, emu, ref)
+        assert abs(emu / ref - 1) < 0.02, (key, emu, ref)
         assert s["rms_vs_offline_percent"][key] == pytest.approx(100 * (emu / ref - 1))
         assert emu < rms(pas.acc[:, j])  # still better than passive
     assert s["heave_rms_mps2"] == pytest.approx(rms(rig["acc"][:, 0]))
-    # the rig applied each corner's own commands (values its loop computed, exactly: the
-    # rig I/O carries float64), or zero (a stale command, the power stage's watchdog);
-    # another corner's commands almost never match (checked against the next corner's)
-    for j, c in enumerate(fr.CORNERS):
-        mine = [np.load(out / f"actuator-{k}.npz")["u"] for k in (c, fr.CORNERS[(j + 1) % 4])]
-        ru = rig["u"][:, j]
-        own, other = (np.isin(ru, u) | (ru == 0.0) for u in mine)
-        assert np.mean(own) > 0.999 and np.mean(other) < 0.2, (c, np.mean(own), np.mean(other))
-        assert np.max(np.abs(ru)) > 100.0  # N: the corner was actively controlled
     for k in ("pitch_rms_radps2", "roll_rms_radps2", "corners", "transmission_rate"):
         assert k in s
-    load_ = s["bus_load"]["bus_load_percent"]
-    assert all(fr.corner_name(fr.SENSOR_SAMPLE, c) in load_ for c in fr.CORNERS)
 
 
 def test_clean_shutdown(car_run):
@@ -217,9 +224,9 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         # its guard is for that jitter, so this load gets the vcan guest's 3 ms
         env={"CAN_HIL_SHAPER_GUARD_S": "0.003"},
     )
-    assert p.returncode == 0, p.stderr
-    assert "12 processes ready" in p.stderr
     s = json.loads(p.stdout)
+    check_exit(p.returncode, s)
+    assert "12 processes ready" in p.stderr
     log = buslog.read(tmp_path / "bus.log")
     for c in fr.CORNERS:
         assert (tmp_path / "logs" / f"actuator-{c}.log").exists()
@@ -233,5 +240,6 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         assert ch["delays_out_of_bounds_unexplained"] <= n_late, (c, ch)
         assert n_late <= 0.03 * ch["genuine_delivered"], (c, ch)
         assert s["released_by_own_sensor"][c] is True
+    ride_numbers(s, p.returncode)  # a run that did not keep real time proves nothing here
     for key in ("heave", "pitch"):
-        assert abs(s["rms_vs_offline_percent"][key]) < 5.0, s["rms_vs_offline_percent"]
+        assert abs(s["rms_vs_offline_percent"][key]) < 2.0, s["rms_vs_offline_percent"]

@@ -23,6 +23,7 @@ import pytest
 
 from can_hil.can import buslog
 from can_hil.emulator import delivery, stallmon
+from rt_verdict import check_exit, require_real_time
 
 pytestmark = pytest.mark.vcan
 ROOT = Path(__file__).resolve().parents[2]
@@ -71,8 +72,10 @@ def run(channel: str, out: Path, *extra: str) -> tuple[subprocess.CompletedProce
         text=True,
         timeout=300,
     )
-    assert p.returncode == 0, p.stderr[-3000:]
-    return p, json.loads(p.stdout)
+    assert p.returncode in (0, 3), p.stderr[-3000:]
+    s = json.loads(p.stdout)
+    check_exit(p.returncode, s)  # 3: the run did not keep real time, and says so
+    return p, s
 
 
 MAX_STALL_S = 0.1  # one host stall longer than this froze every loop of the run
@@ -151,7 +154,9 @@ def check_against_offline(s: dict) -> None:
     offline loop with its own seeded delays and trigger (statistical: delay realizations
     alone spread the bump's RMS by about +-2 %, and in the slow guest a sample the sensor
     takes a step late changes the trigger's decisions; measured up to 5.6 %, and 17.6 %
-    with the host's two CPUs saturated by other jobs)."""
+    with the host's two CPUs saturated by other jobs).  Only on a run that kept real
+    time; one that did not is reported with its verdict's reasons."""
+    require_real_time(s)
     print(
         f"RMS {s['rms_accel_mps2']:.4f}: {s['rms_vs_replay_percent']:+.2f} % vs its replay "
         f"{s['replay']}; {s['rms_vs_offline_percent']:+.2f} % vs offline"
