@@ -38,6 +38,7 @@ from can_hil.errors import InputError
 from can_hil.model.scenario import load
 from can_hil.sim.metrics import summary as metrics_summary
 from can_hil.sim.simulate import simulate
+from rt_verdict import check_exit
 
 ROOT = Path(__file__).resolve().parents[1]
 MODEL = ROOT / "firmware_model"
@@ -468,8 +469,9 @@ def test_emulated_bump_with_c_step_replays_on_python_model(tmp_path, paper, real
         text=True,
         timeout=180,
     )
-    assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
+    # exit 3: not in real time; the replay below does not depend on the host's timing
+    check_exit(p.returncode, summary)
     assert summary["actuator"]["law"] == "c" and summary["actuator"]["missing_history"] == 0
     act = np.load(out / "actuator.npz")
     u_log, rho, mode = act["u"], act["rho_meas"], act["mode"]

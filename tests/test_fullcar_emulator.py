@@ -232,6 +232,12 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         assert (tmp_path / "logs" / f"actuator-{c}.log").exists()
         a = json.loads((tmp_path / f"actuator-{c}.json").read_text())
         assert a["loops_in_process"] == 1 and a["corner"] == c and a["rejected"] == {}
+        assert set(s["realtime"]["nodes"]) >= {f"actuator-{c}", f"sensor-{c}"}
+    # 12 processes on 2 CPUs: a run that did not keep real time (seen at a load average
+    # of 15: every node thousands of steps late, a bus recorder behind) proves nothing
+    # about the deliveries nor the ride; it is reported with its reasons
+    ride_numbers(s, p.returncode)
+    for c in fr.CORNERS:
         ch = s["bus_checks"][c]
         assert ch["lost"] == 0 and ch["duplicated"] == 0 and ch["in_order"], (c, ch)
         # a starved sensor ECU's late sample is the only late delivery allowed, and rare
@@ -240,6 +246,5 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         assert ch["delays_out_of_bounds_unexplained"] <= n_late, (c, ch)
         assert n_late <= 0.03 * ch["genuine_delivered"], (c, ch)
         assert s["released_by_own_sensor"][c] is True
-    ride_numbers(s, p.returncode)  # a run that did not keep real time proves nothing here
     for key in ("heave", "pitch"):
         assert abs(s["rms_vs_offline_percent"][key]) < 2.0, s["rms_vs_offline_percent"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -168,3 +170,18 @@ def test_timing_stats_and_record_round_trip(tmp_path):
     (n,) = verdict.load(tmp_path)
     assert n.what == "send" and not n.judged
     json.dumps(verdict.judge([n], {}))  # the verdict is JSON
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "can_hil.cli", *args], capture_output=True, text=True, timeout=60
+    )
+
+
+def test_run_documents_exit_status_3_and_refuses_a_bad_budget(tmp_path):
+    p = _cli("run", "--help")
+    assert p.returncode == 0
+    assert "3  the run ended, but not in real time" in p.stdout and "--rt-budget" in p.stdout
+    p = _cli("run", "--rt-budget", "hard_ms=0.5", "--out", str(tmp_path / "x"))
+    assert p.returncode == 2 and "below miss_ms" in p.stderr, p.stderr
+    assert p.stderr.strip().count("\n") == 0 and not (tmp_path / "x").exists()

@@ -21,6 +21,7 @@ exit status:
      (--rt-budget), or the bus delivered outside [tau_m, tau_M] without a host stall
      to explain it; the verdict, its reasons and the timing figures are printed, the
      ride numbers are not valid and summary.json keeps them under "ride_not_valid"
+  130  interrupted (Ctrl-C or SIGTERM); every process stopped
 """
 
 
