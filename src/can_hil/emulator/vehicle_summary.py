@@ -220,21 +220,26 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
     ride: list[str] = []
     corner_lines = []
     for c, ch in d["bus_checks"].items():
+        if v["kept"]:
+            cd, o = d["corners"][c], d["offline"]
+            packets = (
+                f"packets {cd['transmitted']} / {cd['sampled']} sampled (offline "
+                f"{o['transmitted_per_corner'][c]})"
+            )
+        else:
+            packets = f"packets {ch['released_frames']} released"
         line = (
-            f"  {c}: packets {ch['released_frames']} released, {ch['lost']} lost, "
-            f"{ch['duplicated']} dup, in order {ch['in_order']}, delay "
+            f"  {c}: {packets}, {ch['lost']} lost, {ch['duplicated']} dup, in order "
+            f"{ch['in_order']}, delay "
             f"{ch.get('delay_min_s', nan) * 1e3:.2f}..{ch.get('delay_max_s', nan) * 1e3:.2f} ms"
             f" ({ch.get('delays_out_of_bounds', 0)} out of [{ch.get('tau_m_s', 0) * 1e3:.0f}, "
             f"{ch.get('tau_M_s', 0) * 1e3:.0f}] ms, {verdict.unexplained(ch)} unexplained), own "
             f"sensor only {d['released_by_own_sensor'][c]}"
         )
         if v["kept"]:
-            cd, o = d["corners"][c], d["offline"]
             line += (
-                f"; {cd['sampled']} sampled (offline {o['transmitted_per_corner'][c]} "
-                f"released); max defl {cd['max_suspension_deflection_m'] * 1e3:.2f} mm, tyre "
-                f"load {cd['max_normalized_tyre_load']:.3f}, force "
-                f"{cd['max_applied_force_n']:.0f} N"
+                f"; max defl {cd['max_suspension_deflection_m'] * 1e3:.2f} mm, tyre load "
+                f"{cd['max_normalized_tyre_load']:.3f}, force {cd['max_applied_force_n']:.0f} N"
             )
         corner_lines.append(line)
     if v["kept"]:

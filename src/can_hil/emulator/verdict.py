@@ -278,7 +278,7 @@ def timing_lines(v: dict[str, Any]) -> list[str]:
         "  timing per node (timing-*.npz: lateness of step starts, or of the shaper's sends, "
         "on CLOCK_MONOTONIC; CPU: thread time per step)",
         f"    {'node':<18} {'period':>8} {'steps':>6} {'>' + format(b['miss_ms'], 'g') + ' ms':>7} "
-        f"{'>' + format(b['hard_ms'], 'g') + ' ms':>7} {'late p99 / max ms':>18} "
+        f"{'>' + format(b['hard_ms'], 'g') + ' ms':>8} {'late p99 / max ms':>18} "
         f"{'CPU median / p99 / max us':>26}",
     ]
     nan = float("nan")
@@ -287,7 +287,7 @@ def timing_lines(v: dict[str, Any]) -> list[str]:
         tag = "" if f["judged"] else " (sends; judged by delivery)"
         lines.append(
             f"    {label:<18} {per:>8} {f['steps']:>6} {f['late_over_miss_ms']:>7} "
-            f"{f['late_over_hard_ms']:>7} "
+            f"{f['late_over_hard_ms']:>8} "
             f"{f.get('late_p99_ms', nan):>8.2f} / {f.get('late_max_ms', nan):>7.2f} "
             f"{f.get('cpu_median_us', nan):>8.0f} / {f.get('cpu_p99_us', nan):>6.0f} / "
             f"{f.get('cpu_max_us', nan):>6.0f}{tag}"
