@@ -152,7 +152,7 @@ def full_run() -> dict:
         capture_output=True,
         text=True,
     )
-    if p.returncode != 0:
+    if p.returncode not in (0, 3):  # 3: the run ended, but not in real time
         raise SystemExit(p.stderr)
     s = json.loads(p.stdout)
     rows = list(csv.DictReader(open(out / "shaper_delays.csv")))
@@ -165,7 +165,9 @@ def full_run() -> dict:
             s["bus_checks"]["delay_min_s"] * 1e3,
             s["bus_checks"]["delay_max_s"] * 1e3,
         ),
-        "rms_vs_offline_percent": s["rms_vs_offline_percent"],
+        # a run outside its real-time budget has no valid ride numbers
+        "rms_vs_offline_percent": s.get("rms_vs_offline_percent"),
+        "realtime": s["realtime"],
         "bus": s["bus"],
     }
 
@@ -228,7 +230,12 @@ def main() -> None:
             f"delivered delays {r['delivered_delay_ms'][0]:.2f} .. "
             f"{r['delivered_delay_ms'][1]:.2f} ms (bounds 10 .. 50 ms)"
         )
-        print(f"  RMS body acceleration vs offline: {r['rms_vs_offline_percent']:+.2f} %")
+        v = r["realtime"]
+        print(f"  verdict: {v['verdict']}" + "".join(f"\n    - {x}" for x in v["reasons"]))
+        if v["kept"]:
+            print(f"  RMS body acceleration vs offline: {r['rms_vs_offline_percent']:+.2f} %")
+        else:
+            print("  RMS body acceleration vs offline: not valid (not in real time)")
     s = saturation(a.rate, a.seconds)
     print(
         f"shaper saturation at {s['rate_frames_per_s']:.0f} frames/s for {a.seconds:g} s: "
