@@ -38,7 +38,9 @@ def try_realtime(role: str, priority: int | None = None) -> bool:
 def leave_realtime() -> None:
     """Back to the normal scheduler once a node's real-time loop is over: its record
     writing must not hold a CPU at SCHED_FIFO priority while another node still runs
-    its last steps (on a 2-CPU host that starved the rig's last step for 100 ms)."""
+    its last steps (on a 2-CPU host the actuator ECU's writing starved the rig's last
+    step for 100 ms).  The rig, whose steps end last, keeps its priority: the run
+    waits for its records, and nothing judged runs after it."""
     try:
         if os.sched_getscheduler(0) == os.SCHED_FIFO:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

@@ -17,7 +17,7 @@ import numpy as np
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from can_hil.emulator.realtime import StepClock, leave_realtime, try_realtime
+from can_hil.emulator.realtime import StepClock, try_realtime
 from can_hil.emulator.rigio import RigIO
 from can_hil.model.plant import discretize_plant, normalized_tyre_load
 from can_hil.model.scenario import Scenario
@@ -65,7 +65,6 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
                 if stopped:
                     n = k + 1
                     break
-    leave_realtime()
     io.close()
     clock.save(out, "rig")
     uf = rho[:n] * U[:n]
