@@ -414,11 +414,14 @@ def _stall(procs: dict[str, Proc], role: str, at: float, ms: float, say) -> None
     pr = procs.get(role)
     if pr is None:
         raise InputError(f"{verdict.STALL_ENV}: no process {role!r} in this run")
-    os.killpg(pr.popen.pid, signal.SIGSTOP)
     try:
-        time.sleep(ms * 1e-3)
-    finally:
-        os.killpg(pr.popen.pid, signal.SIGCONT)
+        os.killpg(pr.popen.pid, signal.SIGSTOP)
+        try:
+            time.sleep(ms * 1e-3)
+        finally:
+            os.killpg(pr.popen.pid, signal.SIGCONT)
+    except ProcessLookupError:  # it has ended: nothing to stop (_check_alive tells why)
+        return
     say(f"can-hil run: {verdict.STALL_ENV}: stopped the {_name(role)} for {ms:g} ms at {at:g} s")
 
 
