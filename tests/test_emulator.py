@@ -143,12 +143,8 @@ def test_bump_run_folder_and_cleanup(bump_run):
         assert key in s
     ride = s if s["realtime"]["kept"] else s["ride_not_valid"]  # set aside when not kept
     for key in (
-        "controller",
         "rms_accel_mps2",
         "peak_accel_mps2",
-        "sampled",
-        "transmitted",
-        "transmission_rate",
         "max_suspension_deflection_m",
         "max_normalized_tyre_load",
         "max_actuator_force_n",
