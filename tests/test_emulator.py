@@ -152,6 +152,25 @@ def test_bump_run_folder_and_cleanup(bump_run):
         assert key in ride
 
 
+def test_the_printed_summary_starts_with_the_verdict(bump_run):
+    """The text form of this run's summary: the verdict first; the RMS against offline
+    only when real time was kept, else the reasons, the timing and no ride number."""
+    from can_hil.emulator.orchestrator import format_run
+
+    _, s, _ = bump_run
+    text = format_run(s)
+    lines = text.splitlines()
+    v = s["realtime"]
+    assert lines[0].startswith(f"verdict: {v['verdict']}")
+    for label in v["nodes"]:
+        assert any(ln.split()[:1] == [label] for ln in lines if ln.startswith("    ")), label
+    if v["kept"]:
+        assert "RMS body acceleration" in text and "offline simulator" in text
+    else:
+        assert [ln[4:] for ln in lines[1 : 1 + len(v["reasons"])]] == v["reasons"]
+        assert "RMS body acceleration" not in text and "ride numbers: not valid" in lines[-1]
+
+
 def test_dump_and_busload_decode_the_log(bump_run):
     out, s, _ = bump_run
     p = run_cli("dump", str(out / "bus.log"))

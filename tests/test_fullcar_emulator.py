@@ -172,6 +172,26 @@ def test_heave_and_pitch_match_the_offline_full_car(car_run):
         assert k in s
 
 
+def test_the_printed_summary_starts_with_the_verdict(car_run):
+    """The text form of this run's summary: the verdict first; the heave and pitch
+    against offline only when real time was kept, else the reasons and the timing."""
+    from can_hil.emulator.vehicle_summary import format_vehicle_run
+
+    _, s, _, _ = car_run
+    text = format_vehicle_run(s)
+    lines = text.splitlines()
+    v = s["realtime"]
+    assert lines[0].startswith(f"verdict: {v['verdict']}")
+    for label in v["nodes"]:  # a timing row per node
+        assert any(ln.split()[:1] == [label] for ln in lines if ln.startswith("    ")), label
+    if v["kept"]:
+        assert "heave RMS" in text and "ride numbers: not valid" not in text
+    else:
+        assert [ln[4:] for ln in lines[1 : 1 + len(v["reasons"])]] == v["reasons"]
+        assert "heave RMS" not in text and all("offline" not in ln for ln in lines[:-1])
+        assert "ride numbers: not valid" in lines[-1]
+
+
 def test_clean_shutdown(car_run):
     """Only this run's resources: other runs on the machine create and delete theirs."""
     out, s, _, pid = car_run
