@@ -66,6 +66,7 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
                     n = k + 1
                     break
     io.close()
+    clock.save(out, "rig")
     uf = rho[:n] * U[:n]
     accel = plant.C1[0] @ X[:n].T + plant.D1[0] * uf
     np.savez_compressed(

@@ -79,6 +79,7 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
                     break
     for io in ios:
         io.close()
+    clock.save(out, "rig")
     zr = zr_h[0 : 2 * n : 2]
     np.savez_compressed(
         out / "rig.npz",
