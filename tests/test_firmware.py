@@ -4,7 +4,7 @@ Tolerance.  The C step runs in float32 (eps32 = 1.19e-7), the Python model in
 float64.  ``firmware.tolerance(real)`` bounds max|u_C - u_Py| relative to max|u|:
 
 * coefficient rounding: the float32 tables change the y -> u impulse response
-  by ``real.rounding_error`` (4.9e-8 for the paper controller in its modal
+  by ``real.rounding_error`` (7.7e-8 for the paper controller in its modal
   basis; 0.52 in the file's own basis, which is why that basis is not used),
   doubled for the blend;
 * arithmetic: each state row commits nk + 1 = 11 roundings of <= eps32/2 per
@@ -516,3 +516,98 @@ def test_name_prefix_renames_files_and_symbols(real):
     }
     assert "float susp_step(susp_t *s, float rho_measured);" in files["susp.h"]
     assert not any("dofc" in t or "DOFC" in t for t in files.values())
+
+
+# --- the generated text does not depend on the machine's BLAS
+
+
+def _last_bits(rng: np.random.Generator):
+    """f -> f with every float result moved by up to 4 ulps (another BLAS/LAPACK kernel)."""
+
+    def wrap(f):
+        def g(*args, **kwargs):
+            out = f(*args, **kwargs)
+            if isinstance(out, tuple):
+                return tuple(_jiggle(o, rng) for o in out)
+            return _jiggle(out, rng)
+
+        return g
+
+    return wrap
+
+
+def _jiggle(x, rng):
+    a = np.asarray(x)
+    if not np.issubdtype(a.dtype, np.inexact):
+        return x
+    y = a * (1.0 + rng.integers(-4, 5, size=a.shape) * np.finfo(np.float64).eps)
+    return y.item() if a.ndim == 0 else y.astype(a.dtype)
+
+
+def test_generated_text_does_not_depend_on_blas_last_bits(monkeypatch):
+    """Every float64 linear-algebra result the generator could see (expm, eig, eigvals, inv,
+    cond, tensordot, the impulse-response error) moved by up to 4 ulps, as another BLAS or
+    LAPACK kernel would: the C text is unchanged, character for character.  The printed
+    matrices come from software arithmetic (firmware/exact.py), the reference from
+    math.fsum; only the 3-digit rounding error and tolerance see float64 linear algebra."""
+    import importlib
+
+    import scipy.linalg
+
+    rz = importlib.import_module("can_hil.firmware.realize")
+
+    paper = ctl.load("paper")
+    base_real = fw.realize(paper, DT)
+    base = fw.render(base_real)
+    wrap = _last_bits(np.random.default_rng(7))
+    for mod, names in (
+        (np.linalg, ("eig", "eigvals", "inv", "cond", "solve")),
+        (np, ("tensordot",)),
+        (scipy.linalg, ("expm",)),
+        (rz, ("_impulse_error", "_radius")),
+    ):
+        for n in names:
+            monkeypatch.setattr(mod, n, wrap(getattr(mod, n)))
+    monkeypatch.setattr(runtime.DofcRuntime, "_matvec", staticmethod(wrap(np.dot)))
+    jiggled = fw.realize(paper, DT)
+    assert jiggled.rounding_error != base_real.rounding_error  # the noise is on
+    other = fw.render(jiggled)
+    assert other.keys() == base.keys()
+    for name, text in base.items():
+        assert other[name] == text, name
+    # the test can fail: the same noise on the exact values (what float64 linear algebra
+    # would leave in them) changes the tables' float32 digits
+    from can_hil.firmware import exact
+
+    monkeypatch.setattr(exact, "to_float", wrap(exact.to_float))
+    assert fw.render(fw.realize(paper, DT))["dofc_params.h"] != base["dofc_params.h"]
+
+
+def test_generated_text_is_that_of_the_exact_values(monkeypatch):
+    """At 70 digits instead of 50 the text is the same: what is printed is the rounding of
+    the mathematically defined matrices, not of the working precision's last digits."""
+    from can_hil.firmware import exact
+
+    paper = ctl.load("paper")
+    base = fw.render(fw.realize(paper, DT), frames=False)
+    monkeypatch.setattr(exact, "DPS", 70)
+    assert fw.render(fw.realize(paper, DT), frames=False) == base
+
+
+def test_deterministic_reference_is_the_python_model(paper, real):
+    """The reference's FsumRuntime (exact discretization, correctly rounded sums) gives the
+    numpy DofcRuntime's force on the bump to 1e-8 x max|u|: measured 6.0e-7 N of 760 N
+    (8e-10), the 3e-16 relative difference of scipy's expm grown through the slow,
+    non-normal modes; 1e-8 is still 5000x inside the C tolerance (5e-5)."""
+    from can_hil.firmware.reference import FsumRuntime
+
+    sc = load("bump")
+    act = simulate(sc, paper)
+    dd = dofc.discretize(paper, DT)
+    seq_at, y = packets(act, dd.steps_per_sample)
+    n = act.u.size
+    u_np = drive(runtime.DofcRuntime(dd), n, seq_at, y, act.rho)
+    u_fs = drive(FsumRuntime(real.dd), n, seq_at, y, act.rho)
+    err = float(np.max(np.abs(u_fs - u_np)))
+    print(f"FsumRuntime vs DofcRuntime: max err {err:.2e} N of max|u| {np.max(np.abs(u_np)):.1f} N")
+    assert err <= 1e-8 * float(np.max(np.abs(u_np)))

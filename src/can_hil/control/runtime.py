@@ -107,8 +107,17 @@ class DofcRuntime:
         if self.safe:
             self.k += 1
             return 0.0
-        K, Df = self.dd.blend(rho)
-        u = float(Df @ self.xt)
-        self.xt = K @ np.concatenate([self.xt, self.hist.delayed(self.k), self.hist.yt])
+        K, Df = self._law(rho)
+        u = float(self._matvec(Df, self.xt))
+        v = np.concatenate([self.xt, self.hist.delayed(self.k), self.hist.yt])
+        self.xt = np.asarray(self._matvec(K, v), dtype=float)
         self.k += 1
         return u
+
+    def _law(self, rho: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K, Df) of the step at the measured rho (eq. 49)."""
+        return self.dd.blend(rho)
+
+    @staticmethod
+    def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray | float:
+        return M @ v

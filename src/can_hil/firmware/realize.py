@@ -16,6 +16,9 @@ generator therefore stores the controller in *delta form* in a state basis
 change the controller's y -> u impulse response least is used.  This is an
 exact similarity transformation (the ring holds ``z`` at the sampling
 instants, ``zd = T^-1 xd``), so ``u`` is the same function of the inputs.
+The discretization, ``T``, ``dK`` and ``Dz`` are computed in software
+arithmetic (:mod:`can_hil.firmware.exact`), so that the generated tables are
+the same on every machine; ``Realization.dd`` holds that discretization.
 
 Refusals (:class:`~can_hil.errors.InputError`):
 
@@ -42,6 +45,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -49,6 +53,7 @@ from can_hil.control.controller import Controller
 from can_hil.control.dofc import DiscreteDofc, discretize
 from can_hil.control.history import DEFAULT_HISTORY
 from can_hil.errors import InputError
+from can_hil.firmware import exact
 
 #: dt * max|eig(Af_j)| must not exceed this (see the module docstring).
 FASTEST_MODE_LIMIT = 0.5
@@ -126,41 +131,17 @@ class Realization:
         return 0 if len(v) == 1 or v[0].rho >= v[1].rho else 1
 
 
-def _modal_basis(A: np.ndarray) -> np.ndarray | None:
-    """Real modal basis of A (columns [Re v, Im v] per complex pair), or None if ill-posed.
-
-    Canonical up to rounding: modes sorted by decreasing |lambda| (positive imaginary
-    part first), each eigenvector's largest component made real positive, each
-    real block scaled to unit Frobenius norm.
-    """
-    lam, V = np.linalg.eig(A)
-    n = lam.size
-    scale = max(1.0, float(np.max(np.abs(lam))))
-    used = np.zeros(n, dtype=bool)
-    cols: list[np.ndarray] = []
-    for i in sorted(range(n), key=lambda i: (-abs(lam[i]), -lam[i].imag, lam[i].real)):
-        if used[i]:
-            continue
-        used[i] = True
-        v = V[:, i]
-        v = v * np.conj(v[np.argmax(np.abs(v))])
-        if abs(lam[i].imag) <= 1e-13 * scale:
-            blk = v.real[:, None]
-        else:
-            rest = [k for k in range(n) if not used[k]]
-            if not rest:
-                return None
-            j = min(rest, key=lambda k: abs(lam[k] - np.conj(lam[i])))
-            if abs(lam[j] - np.conj(lam[i])) > 1e-9 * scale:
-                return None
-            used[j] = True
-            blk = np.stack([v.real, v.imag], axis=1)
-        nrm = np.linalg.norm(blk)
-        if not nrm > 0:
-            return None
-        cols.append(blk / nrm)
-    T = np.hstack(cols)
-    if not np.all(np.isfinite(T)) or np.linalg.cond(T) > MODAL_COND_MAX:
+def _modal_basis(ctx: Any, A: Any) -> Any | None:
+    """exact.modal_basis of A (mpmath), or None if it fails or is worse conditioned than
+    MODAL_COND_MAX (near-defective A)."""
+    try:
+        T = exact.modal_basis(ctx, A)
+    except (ZeroDivisionError, ValueError, ArithmeticError):
+        return None
+    if T is None:
+        return None
+    Tf = exact.to_float(T)
+    if not np.all(np.isfinite(Tf)) or np.linalg.cond(Tf) > MODAL_COND_MAX:
         return None
     return T
 
@@ -261,13 +242,17 @@ def realize(
         )
     nc = ctrl.nc
     I = np.eye(nc)
+    # the printed matrices are computed in software arithmetic (exact.py): the same on
+    # every machine, where BLAS/LAPACK kernels differ in the last bits
+    ctx = exact.context()
+    Kx = [exact.discretize(ctx, v.Af, v.Bf, v.Cf, dd.dt) for v in ctrl.vertices]
+    dd = DiscreteDofc(ctrl, dd.dt, np.array([exact.to_float(k) for k in Kx]), dd.Df)
     Ad = dd.K[:, :, :nc]
-    Bd = dd.K[:, :, nc : 2 * nc]
     Cd = dd.K[:, :, 2 * nc :]
-    bases: list[tuple[str, np.ndarray]] = []
+    bases: list[tuple[str, Any]] = []
     if basis in ("auto", "original"):
-        bases.append(("original", I))
-    Tm = _modal_basis(Ad[0]) if basis in ("auto", "modal") else None
+        bases.append(("original", ctx.eye(nc)))
+    Tm = _modal_basis(ctx, Kx[0][:nc, :nc]) if basis in ("auto", "modal") else None
     if Tm is not None:
         bases.append(("modal", Tm))
     elif basis == "modal":
@@ -276,15 +261,25 @@ def realize(
         )
     candidates = []
     errors: dict[str, float] = {}
-    for name, T in bases:
-        Ti = np.linalg.inv(T) if name != "original" else I
+    Ix = ctx.eye(nc)
+    for name, Tx in bases:
+        Tix = ctx.inverse(Tx)
         dK = np.array(
             [
-                np.hstack([Ti @ (Ad[j] - I) @ T, Ti @ Bd[j] @ T, Ti @ Cd[j]])
-                for j in range(dd.K.shape[0])
+                np.hstack(
+                    [
+                        exact.zero_small(exact.to_float(Tix * (K[:, :nc] - Ix) * Tx)),
+                        exact.zero_small(exact.to_float(Tix * K[:, nc : 2 * nc] * Tx)),
+                        exact.zero_small(exact.to_float(Tix * K[:, 2 * nc :])),
+                    ]
+                )
+                for K in Kx
             ]
         )
-        Dz = dd.Df @ T
+        Dz = np.array(
+            [exact.zero_small(exact.to_float(exact.to_mp(ctx, Df) * Tx))[0] for Df in dd.Df]
+        )
+        T, Ti = exact.to_float(Tx), exact.to_float(Tix)
         big = max(float(np.max(np.abs(dK))), float(np.max(np.abs(Dz))))
         if not math.isfinite(big) or big > FLOAT32_MAX_ENTRY:
             errors[name] = math.inf

@@ -2,6 +2,16 @@
 
 ``dofc_reference.h`` holds it; ``test_main.c`` runs the C step on the same
 inputs and checks the force against it within ``realize.tolerance``.
+
+The text is the same on every machine.  The model is the realization's
+discretization (computed without BLAS, exact.py) run by :class:`FsumRuntime`,
+DofcRuntime with every sum of products correctly rounded (``math.fsum``) and
+the vertex blend elementwise: IEEE float64 products and correctly rounded sums
+give the same bits everywhere, where BLAS kernels (numpy's ``@``,
+``tensordot``) differ in the last bits between processors.  The tolerance is
+printed rounded down to :data:`TOL_DIGITS` significant digits: it comes from
+float64 linear algebra (the float32 rounding error, the slowest mode), whose
+last-bit noise (~1e-12 relative) cannot reach a third digit.
 """
 
 from __future__ import annotations
@@ -19,6 +29,38 @@ from can_hil.firmware.realize import Realization, tolerance
 REFERENCE_STEPS = 5000
 #: the reference force is stored every REFERENCE_EVERY steps (the C test steps them all)
 REFERENCE_EVERY = 2
+#: significant digits of the printed tolerance REF_TOL_N (rounded down: still a bound)
+TOL_DIGITS = 3
+
+
+class FsumRuntime(DofcRuntime):
+    """DofcRuntime with the same float64 trajectory on every machine.
+
+    The blend is w0 K0 + w1 K1 elementwise and each matrix-vector product a
+    ``math.fsum`` of elementwise products: every operation is an IEEE
+    correctly rounded one, in a fixed order.
+    """
+
+    def _law(self, rho: float) -> tuple[np.ndarray, np.ndarray]:
+        w = self.dd.controller.weights(rho)
+        K = self.dd.K[0] * w[0]
+        Df = self.dd.Df[0] * w[0]
+        for j in range(1, w.size):
+            K = K + self.dd.K[j] * w[j]
+            Df = Df + self.dd.Df[j] * w[j]
+        return K, Df
+
+    @staticmethod
+    def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray | float:
+        if M.ndim == 1:
+            return math.fsum((M * v).tolist())
+        return np.array([math.fsum(row) for row in (M * v).tolist()])
+
+
+def round_down(x: float, digits: int = TOL_DIGITS) -> float:
+    """x > 0 rounded down to `digits` significant decimal digits."""
+    e = math.floor(math.log10(x)) - digits + 1
+    return math.floor(x / 10.0**e) * 10.0**e
 
 
 def reference(real: Realization) -> dict[str, Any]:
@@ -57,7 +99,7 @@ def reference(real: Realization) -> dict[str, Any]:
     stale_step = 4 * n // 5
     arrivals[stale_step] = (max(stale_step // sps - real.history - 3, 0), 0.5, -0.001)
     safe_on, safe_off = n // 2, n // 2 + 7 * sps + 3
-    rt = DofcRuntime(dd, history=real.history)
+    rt = FsumRuntime(dd, history=real.history)
     u = np.empty(n)
     events = []
     for k in range(n):
@@ -77,7 +119,7 @@ def reference(real: Realization) -> dict[str, Any]:
         "safe_on": safe_on,
         "safe_off": safe_off,
         "missing_history": rt.missing_history,
-        "tol": tolerance(real) * float(np.max(np.abs(u))),
+        "tol": round_down(tolerance(real) * float(np.max(np.abs(u)))),
     }
 
 
@@ -108,7 +150,7 @@ def reference_h(real: Realization) -> str:
         safe_on=ref["safe_on"],
         safe_off=ref["safe_off"],
         missing_history=ref["missing_history"],
-        tol_n=flit(ref["tol"]),
+        tol_n=f"{ref['tol']:.{TOL_DIGITS}g}f",
         events=ev,
         n_rho=n_rho,
         rho_rows=rows(ref["rho"]),

@@ -9,7 +9,7 @@
 #define REF_SAFE_ON @{safe_on}u /* dofc_enter_safe before this step */
 #define REF_SAFE_OFF @{safe_off}u /* dofc_exit_safe before this step */
 #define REF_MISSING_HISTORY @{missing_history}u /* counter at the end */
-#define REF_TOL_N @{tol_n} /* N: tolerance(real) * max|u| */
+#define REF_TOL_N @{tol_n} /* N: tolerance(real) * max|u|, rounded down */
 
 typedef struct {
     uint32_t step;
