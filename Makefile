@@ -7,7 +7,7 @@ export VIRTUAL_ENV := $(abspath $(VENV))
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 PY := $(abspath $(VENV))/bin/python
 
-.PHONY: bump test lint
+.PHONY: bump test lint lock
 
 ## A full bump scenario through the emulator (ECU processes on a CAN bus).
 ## Reuses the environment when it exists.
@@ -27,3 +27,12 @@ lint:
 	ruff check .
 	bash .ci/deps-check
 	mypy
+
+## Regenerate requirements/test.lock (what `make test` installs, with hashes) from
+## pyproject.toml's ranges and its [test] extra, for CPython 3.11 on any platform.
+lock:
+	bash .ci/setup
+	$(PY) -m pip install -q --disable-pip-version-check uv
+	$(PY) -m uv pip compile pyproject.toml requirements/build.in --extra test \
+		--generate-hashes --universal --python-version 3.11 \
+		--output-file requirements/test.lock

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib
 import pkgutil
+import re
 
 import numpy as np
 import pytest
@@ -56,3 +57,41 @@ def test_pade_refuses_bad_arguments() -> None:
         pade.pade_coefficients(0.0, 6)
     with pytest.raises(ValueError):
         pade.pade_coefficients(0.05, 0)
+
+
+def _version(v: str) -> tuple[int, ...]:
+    return tuple(int(p) for p in re.findall(r"\d+", v.split("+")[0])[:3])
+
+
+def test_lock_pins_every_declared_dependency_with_hashes() -> None:
+    """requirements/test.lock (what `make test` installs, `make lock` writes) pins every
+    dependency of pyproject.toml and its [test] extra at a version inside the declared
+    range, with sha256 hashes; pyproject.toml itself keeps ranges (no == pins)."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    meta = tomllib.loads((root / "pyproject.toml").read_text())
+    declared = meta["project"]["dependencies"] + meta["project"]["optional-dependencies"]["test"]
+    declared += (root / "requirements" / "build.in").read_text().split("\n")
+    lock = (root / "requirements" / "test.lock").read_text()
+    entries = re.split(r"\n(?=[a-z0-9])", lock)
+    pins: dict[str, list[str]] = {}
+    for e in entries:
+        m = re.match(r"([a-z0-9][a-z0-9._-]*)==(\S+)", e)
+        if m:
+            assert "--hash=sha256:" in e, f"{m.group(1)} has no hash in the lock"
+            pins.setdefault(m.group(1), []).append(m.group(2))
+    assert len(pins) > 30
+    for req in declared:
+        req = req.split("#")[0].strip()
+        if not req:
+            continue
+        assert "==" not in req, f"pyproject.toml pins {req!r}: keep a range, pin in the lock"
+        name = re.match(r"[A-Za-z0-9_.-]+", req).group(0).lower().replace("_", "-")
+        assert name in pins, f"{name} is declared but not in requirements/test.lock: make lock"
+        low = re.search(r">=\s*([0-9.]+)", req)
+        for v in pins[name]:
+            assert low is None or _version(v) >= _version(low.group(1)), (name, v, req)
+    build = [r.split(">")[0].strip() for r in meta["build-system"]["requires"]]
+    assert all(b in pins for b in build), build
