@@ -16,11 +16,14 @@ bump:
 	can-hil run --scenario bump --controller comfort-sampled --out runs/bump
 
 ## The whole test suite, in an environment built from nothing every time:
-## lint + declared imports, unit + netns emulator tests, then the real-vcan tier.
+## lint + declared imports, the CPU-bound tests on two workers, the real-time ones
+## (netns emulator, timed stalls: marker serial, tests/conftest.py) alone, then the
+## real-vcan tier.
 test:
 	FRESH_VENV=1 bash .ci/setup
 	$(MAKE) --no-print-directory lint
-	$(PY) -m pytest -q -m "not vcan"
+	$(PY) -m pytest -q -n 2 -m "not vcan and not serial"
+	$(PY) -m pytest -q -m "serial and not vcan"
 	PYTHON=$(PY) bash .ci/vcan-tier tests/vcan
 
 lint:

@@ -206,7 +206,7 @@ def test_common_certificate_on_a_grid_for_a_controller_scheduled_in_more_than_df
     assert r.lmi_max_eig < 0 and r.rho_dense >= 200
 
 
-def test_lk_chain_along_a_simulated_trajectory() -> None:
+def test_lk_chain_along_a_simulated_trajectory(affine_jensen: certify.CertResult) -> None:
     """Numerical check of the Wirtinger derivation (docs/comfort.md) on a simulated
     closed-loop trajectory with a time-varying delay and arbitrary e, w:
       (i)  dV/dt (finite differences of V computed by exact quadrature of the path)
@@ -214,7 +214,7 @@ def test_lk_chain_along_a_simulated_trajectory() -> None:
       (ii) I1 >= Wirtinger bound, I2 >= Wirtinger + reciprocally convex bound,
       (iii) xi' Theta(eta) xi = (i) with I1, I2 replaced by their bounds + z'z - g w'w + trigger."""
     rng = np.random.default_rng(3)
-    r = C.certify(AFFINE, method="jensen")  # only for realistic values of the data scale
+    r = affine_jensen  # only for realistic values of the data scale (the same certify call)
     c = C._Certifier(AFFINE, QuarterCar(), 0.02, 0.01, 0.05, 0.5, None, "wirtinger", None, 1.0)
     c.precond(r.lower_bounds["const_delay"])
     pr = c.problem([0.95])

@@ -1,0 +1,28 @@
+"""Which tests run alone: the real-time ones.
+
+`make test` runs the suite in two passes: ``-m "not serial"`` on two pytest-xdist
+workers (CPU-bound, deterministic tests), then ``-m serial`` in one process.  A test
+is ``serial`` when it runs ECU processes against the wall clock (marker ``netns``: the
+emulator on a udp_multicast bus) or is in a module of :data:`REALTIME_MODULES`
+(timed stalls of real processes), where a second worker would steal the CPU that
+the deadlines assume.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+#: Modules whose tests measure real time without the netns marker.
+REALTIME_MODULES = {"test_stallmon.py"}
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line(
+        "markers", "serial: real-time test, run outside the xdist workers (tests/conftest.py)"
+    )
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if item.get_closest_marker("netns") or item.path.name in REALTIME_MODULES:
+            item.add_marker(pytest.mark.serial)
