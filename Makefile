@@ -22,7 +22,7 @@ bump:
 test:
 	FRESH_VENV=1 bash .ci/setup
 	$(MAKE) --no-print-directory lint
-	$(PY) -m pytest -q -n 2 -m "not vcan and not serial"
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not vcan and not serial"
 	$(PY) -m pytest -q -m "serial and not vcan"
 	PYTHON=$(PY) bash .ci/vcan-tier tests/vcan
 

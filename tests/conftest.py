@@ -1,7 +1,9 @@
 """Which tests run alone: the real-time ones.
 
 `make test` runs the suite in two passes: ``-m "not serial"`` on two pytest-xdist
-workers (CPU-bound, deterministic tests), then ``-m serial`` in one process.  A test
+workers (CPU-bound, deterministic tests; ``--dist loadfile``, so that a module's
+fixtures, designs and certificates among them, are computed once), then ``-m serial``
+in one process.  A test
 is ``serial`` when it runs ECU processes against the wall clock (marker ``netns``: the
 emulator on a udp_multicast bus) or is in a module of :data:`REALTIME_MODULES`
 (timed stalls of real processes), where a second worker would steal the CPU that

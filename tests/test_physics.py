@@ -58,7 +58,9 @@ def test_iso8608_psd_level(cls):
     band = (n > 0.05) & (n < 0.5)
     gd_n0 = np.median(G[band] * (n[band] / 0.1) ** 2)
     assert gd_n0 == pytest.approx(road.ISO8608_GD[cls], rel=0.35)
-    tf = np.arange(0, 3.0, 1e-5)  # fine grid: the road has content up to 28 Hz here
+    # fine grid: the road has content up to 28 Hz here; 0.5 s spans the 2 m fade-in (0.2 s)
+    # and 0.3 s of the full road, every wave of the sum (the 3 s once used cost 6x more)
+    tf = np.arange(0, 0.5, 1e-5)
     fd = np.gradient(r.zr(tf), tf)
     assert np.max(np.abs(fd - r.w(tf))[10:-10]) < 1e-3 * np.max(np.abs(fd))
 

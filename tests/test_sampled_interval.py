@@ -49,8 +49,10 @@ def test_a_controller_whose_vertices_differ_is_not_scheduled():
 
 @pytest.fixture(scope="module")
 def cert():
+    """The comfort controller's interval certificate at gamma 100, with the dense re-check
+    `can-hil analyze --interval` runs (201 rho): solved once for the module."""
     ctrl = load("comfort")
-    return ctrl, certify_interval(ctrl, 100.0, dt=DT, n_dense=21)
+    return ctrl, certify_interval(ctrl, 100.0, dt=DT, n_dense=201)
 
 
 def test_the_interval_certificate_holds_at_rho_it_never_saw(cert):
@@ -92,16 +94,30 @@ def test_bad_gamma_and_retarded_controller_are_refused():
         certify_interval(load("paper"), 100.0, dt=DT)
 
 
-def test_cli_interval_needs_gamma_and_reports_the_scope(capsys):
+def test_cli_interval_needs_gamma_and_reports_the_scope(capsys, monkeypatch, cert):
+    """The command asks for exactly the module's certificate (controller, gamma, step,
+    dense re-check) and reports it; the SDP itself is the fixture's, not solved again."""
     import json
+    import sys
 
     from can_hil.cli import main
 
     assert main(["analyze", "comfort", "--method", "sampled", "--interval", "--dt", "0.01"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--gamma" in err[0]
+    ctrl, c = cert
+    calls = []
+
+    def solved(ctrl_, gamma, **kw):
+        calls.append((ctrl_, gamma, kw))
+        return c
+
+    monkeypatch.setattr(sys.modules[certify_interval.__module__], "certify_interval", solved)
     rc = main(["analyze", "comfort", "--method", "sampled", "--interval", "--gamma", "100",
                "--dt", "0.01", "--json", "--quiet"])  # fmt: skip
+    ((ctrl_, gamma, kw),) = calls
+    assert ctrl_.sha256() == ctrl.sha256() and gamma == 100.0
+    assert kw["dt"] == DT and kw["n_dense"] == 201 and kw.get("pieces", 1) == 1
     d = json.loads(capsys.readouterr().out)
     assert rc == 0 and d["certified"] and d["scope"].startswith("interval [0.2, 1]")
     assert d["dense_rho"] == 201 and d["dense_worst"] < 0 and d["lmi_max_eig"] < 0
