@@ -36,6 +36,6 @@ lint:
 lock:
 	bash .ci/setup
 	$(PY) -m pip install -q --disable-pip-version-check uv
-	$(PY) -m uv pip compile pyproject.toml requirements/build.in --extra test \
+	$(PY) -m uv pip compile --quiet pyproject.toml requirements/build.in --extra test \
 		--generate-hashes --universal --python-version 3.11 \
 		--output-file requirements/test.lock

@@ -136,7 +136,7 @@ def _modal_basis(ctx: Any, A: Any) -> Any | None:
     MODAL_COND_MAX (near-defective A)."""
     try:
         T = exact.modal_basis(ctx, A)
-    except (ZeroDivisionError, ValueError, ArithmeticError):
+    except (ZeroDivisionError, ValueError, ArithmeticError, RuntimeError):
         return None
     if T is None:
         return None
