@@ -5,9 +5,9 @@ workers (CPU-bound, deterministic tests; ``--dist loadfile``, so that a module's
 fixtures, designs and certificates among them, are computed once), then ``-m serial``
 in one process.  A test
 is ``serial`` when it runs ECU processes against the wall clock (marker ``netns``: the
-emulator on a udp_multicast bus) or is in a module of :data:`REALTIME_MODULES`
-(timed stalls of real processes), where a second worker would steal the CPU that
-the deadlines assume.
+emulator on a udp_multicast bus), is in a module of :data:`REALTIME_MODULES` (timed
+stalls of real processes) or is one of :data:`REALTIME_TESTS` (a race against a
+running process), where a second worker would steal the CPU that the deadlines assume.
 """
 
 from __future__ import annotations
@@ -16,6 +16,9 @@ import pytest
 
 #: Modules whose tests measure real time without the netns marker.
 REALTIME_MODULES = {"test_stallmon.py"}
+#: Single tests that race a real process: a real SIGINT must reach `can-hil sweep` while
+#: it runs (on two busy workers the 15 s campaign once finished before the poll saw a part).
+REALTIME_TESTS = {"test_sweep.py::test_ctrl_c_keeps_finished_batches_then_resume"}
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -26,5 +29,10 @@ def pytest_configure(config: pytest.Config) -> None:
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.get_closest_marker("netns") or item.path.name in REALTIME_MODULES:
+        test = f"{item.path.name}::{item.name}"
+        if (
+            item.get_closest_marker("netns")
+            or item.path.name in REALTIME_MODULES
+            or test in REALTIME_TESTS
+        ):
             item.add_marker(pytest.mark.serial)
