@@ -7,7 +7,7 @@ export VIRTUAL_ENV := $(abspath $(VENV))
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 PY := $(abspath $(VENV))/bin/python
 
-.PHONY: bump test lint
+.PHONY: bump test lint lock
 
 ## A full bump scenario through the emulator (ECU processes on a CAN bus).
 ## Reuses the environment when it exists.
@@ -16,14 +16,26 @@ bump:
 	can-hil run --scenario bump --controller comfort-sampled --out runs/bump
 
 ## The whole test suite, in an environment built from nothing every time:
-## lint + declared imports, unit + netns emulator tests, then the real-vcan tier.
+## lint + declared imports, the CPU-bound tests on two workers, the real-time ones
+## (netns emulator, timed stalls: marker serial, tests/conftest.py) alone, then the
+## real-vcan tier.
 test:
 	FRESH_VENV=1 bash .ci/setup
 	$(MAKE) --no-print-directory lint
-	$(PY) -m pytest -q -m "not vcan"
+	$(PY) -m pytest -q -n 2 --dist loadfile -m "not vcan and not serial"
+	$(PY) -m pytest -q -m "serial and not vcan"
 	PYTHON=$(PY) bash .ci/vcan-tier tests/vcan
 
 lint:
 	ruff check .
 	bash .ci/deps-check
 	mypy
+
+## Regenerate requirements/test.lock (what `make test` installs, with hashes) from
+## pyproject.toml's ranges and its [test] extra, for CPython 3.11 on any platform.
+lock:
+	bash .ci/setup
+	$(PY) -m pip install -q --disable-pip-version-check uv
+	$(PY) -m uv pip compile --quiet pyproject.toml requirements/build.in --extra test \
+		--generate-hashes --universal --python-version 3.11 \
+		--output-file requirements/test.lock
