@@ -40,6 +40,7 @@ def run(a: argparse.Namespace) -> int:
             secoc_key=_secoc_key(a),
             vehicle_argv=vehicle_argv(a),
             actuator_ecus=a.actuator_ecus,
+            clock=a.clock,
         )
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
@@ -113,6 +114,13 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
         default="one",
         help="full vehicle: one (default: one actuator ECU running the four corners' loops) "
         "| per-corner (four actuator ECU processes)",
+    )
+    p.add_argument(
+        "--clock",
+        choices=("real-time", "virtual"),
+        default="real-time",
+        help="real-time (default: every node on CLOCK_MONOTONIC) | virtual (lock-step: time "
+        "advances when every node has done its work; the same result on any host)",
     )
     vehicle_args(p)
     p.add_argument("--json", action="store_true", help="print summary.json")

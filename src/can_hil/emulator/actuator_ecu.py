@@ -49,10 +49,9 @@ from can_hil.emulator.node import (
     ready,
     run_control,
     wait_for_start,
-    wall_minus_monotonic,
     write_json,
 )
-from can_hil.emulator.realtime import StepClock, try_realtime
+from can_hil.emulator.realtime import StepClock, clock, try_realtime
 from can_hil.emulator.rigio import attach_rig
 from can_hil.firmware.runtime import make_runtime
 from can_hil.model.scenario import Scenario
@@ -74,6 +73,20 @@ def arrival_step(ts: float, wall_off: float, t0: float, dt: float, k: int, k_now
         return k
     j = int(np.floor((ts - wall_off - t0) / dt)) + 1
     return min(max(j, k), k_now)
+
+
+class RhoMeter:
+    """rho = measured force / applied force (1), from the rig's last plant step; held
+    while |applied force| <= RHO_MIN_FORCE_N and clipped to [0, 1.5].  The offline replay
+    (orchestrator.replay_offline) measures rho by this same rule."""
+
+    def __init__(self, initial: float) -> None:
+        self.value = initial
+
+    def update(self, u_applied: float, uf_meas: float) -> float:
+        if abs(u_applied) > RHO_MIN_FORCE_N:
+            self.value = min(max(uf_meas / u_applied, 0.0), 1.5)
+        return self.value
 
 
 class SampleGate:
@@ -152,7 +165,8 @@ class Loop:
         self.rejects_log: list[tuple[float, str, str, str]] = []
         self.events: list[tuple[float, str]] = []
         self.counter = sequence.AliveCounter()
-        self.rho_meas = ctrl.rho_bounds[1]
+        self.rho = RhoMeter(ctrl.rho_bounds[1])
+        self.rho_meas = self.rho.value
         self.h, _, self.tau_M = network_bounds(sc, ctrl)
         self.reported: deque[int] = deque()  # heartbeats' LastSeq (unwrapped) not yet received
         self.overdue_alives = 0
@@ -230,8 +244,7 @@ class Loop:
             self.rt.on_sample(*self.sample)
             self.accepted.append((self.sample[0], k, t - self.t0))
         p = self.io.read_plant()
-        if abs(p.u_applied) > RHO_MIN_FORCE_N:
-            self.rho_meas = min(max(p.uf_meas / p.u_applied, 0.0), 1.5)
+        self.rho_meas = self.rho.update(p.u_applied, p.uf_meas)
         u = self.rt.step(self.rho_meas)
         self.io.write_command(k, u, int(self.safe))
         self.U[k], self.RHO[k], self.MODE[k] = u, self.rho_meas, int(self.safe)
@@ -304,18 +317,19 @@ def run_actuator(
     unknown: Counter[str] = (
         Counter()
     )  # frames of no loop here (several loops: not one corner's business)
-    with open_bus() as bus:
+    clk = clock(role)
+    with clk.bus(open_bus()) as bus:
         ready(role)
-        t0, run_id = wait_for_start(bus)
-        clock = StepClock(t0, dt)
-        wall_off, _ = wall_minus_monotonic()  # once: the receive timestamps are wall clock
+        t0, run_id = wait_for_start(bus, clock=clk)
+        steps = StepClock(t0, dt, clock=clk)
+        wall_off = clk.wall_offset()  # once: the receive timestamps are wall clock
         for lp in loops:
             lp.start(t0)
-        rt_sched = try_realtime("actuator")
+        rt_sched = not clk.virtual and try_realtime("actuator")
         stopped = False
         for k in range(n):
-            clock.wait()
-            t = clock.woke  # one clock read per step: syscalls are dear in some guests
+            steps.wait()
+            t = steps.woke  # one clock read per step: syscalls are dear in some guests
             for lp in loops:
                 lp.begin_step(k)
             k_now = max(k, int((t - t0) / dt))  # the step real time is in
@@ -353,7 +367,7 @@ def run_actuator(
         "law": law,
         "loops_in_process": len(loops),
         "unknown_ids": dict(unknown),
-        "timing": clock.stats(),
+        "timing": steps.stats(),
         "sched_fifo": rt_sched,
         "stopped_early": stopped,
         "secoc": None

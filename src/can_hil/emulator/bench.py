@@ -11,7 +11,6 @@ from __future__ import annotations
 import queue
 import sys
 import threading
-import time
 from pathlib import Path
 
 import can
@@ -21,6 +20,7 @@ from can_hil.can import sequence
 from can_hil.can.bus import open_bus
 from can_hil.can.frames import LEAD_S
 from can_hil.emulator.node import ready
+from can_hil.emulator.realtime import clock
 
 RUNNING_PERIOD_S = 1.0
 
@@ -33,12 +33,26 @@ def run_bench(log_path: Path, run_id: int, channel_name: str = "vcan0") -> int:
             cmds.put(line.strip())
         cmds.put("eof")
 
-    threading.Thread(target=reader, daemon=True).start()
+    clk = clock("bench")
+    if clk.virtual:  # the clock master hands start/stop over with the wake-ups
+        get_cmd = clk.command
+    else:
+        threading.Thread(target=reader, daemon=True).start()
+
+        def get_cmd() -> str | None:
+            try:
+                return cmds.get_nowait()
+            except queue.Empty:
+                return None
+
     counter = sequence.AliveCounter()
     t0: float | None = None
     next_running = 0.0
     stop_at: float | None = None
-    with open_bus(receive_own_messages=True) as bus, open(log_path, "w") as fh:
+    with (
+        clk.bus(open_bus(receive_own_messages=True), own=True, frame_wake=False) as bus,
+        open(log_path, "w") as fh,
+    ):
         writer = can.CanutilsLogWriter(fh, channel=channel_name)
         # parse the DBC now: a first encode between reading the clock and sending START
         # would shift the bench's t0 (RUNNING's SceneTime) from the frame's by the parse
@@ -48,14 +62,11 @@ def run_bench(log_path: Path, run_id: int, channel_name: str = "vcan0") -> int:
             msg = bus.recv(timeout=0.02)
             if msg is not None:
                 writer.on_message_received(msg)
-            t = time.monotonic()
-            try:
-                cmd = cmds.get_nowait()
-            except queue.Empty:
-                cmd = ""
+            t = clk.now()
+            cmd = get_cmd() or ""
             if cmd == "start" and t0 is None:
                 m = fr.encode_run_control(counter.next(), fr.RunState.START, run_id, 0.0)
-                t = time.monotonic()  # the instant START goes out: scene time 0 is LEAD_S on
+                t = clk.now()  # the instant START goes out: scene time 0 is LEAD_S on
                 bus.send(m)
                 t0 = t + LEAD_S
                 next_running = t0 + RUNNING_PERIOD_S

@@ -19,7 +19,7 @@ from e2e import p02
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
 from can_hil.emulator.node import log, ready, wait_for_start
-from can_hil.emulator.realtime import sleep_until
+from can_hil.emulator.realtime import clock, sleep_until
 
 KINDS = (
     "unknown_id",
@@ -72,25 +72,27 @@ def bad_frames(genuine: can.Message) -> list[tuple[str, can.Message]]:
 
 
 def run_inject(at: float) -> int:
-    with open_bus() as bus:
+    clk = clock("inject")
+    sleep_until, now = clk.sleep_until, clk.now  # noqa: F811 (real or virtual time)
+    with clk.bus(open_bus()) as bus:
         ready("inject")
-        t0, _ = wait_for_start(bus)
+        t0, _ = wait_for_start(bus, clock=clk)
         sleep_until(t0 + at)
         while bus.recv(timeout=0) is not None:  # drop the backlog: build on fresh frames only
             pass
         # every bad frame is built from (the repeat is a copy of) the newest genuine
         # delivered frame seen so far: one is enough, so a quiet trigger cannot starve it
         newest: tuple[float, can.Message] | None = None
-        give_up = time.monotonic() + 10
+        give_up = now() + 10
         sent = 0
         while sent < len(KINDS):
             msg = bus.recv(timeout=0.03 if newest is None else 0)
             if msg is not None:
                 if msg.arbitration_id == fr.ID_SENSOR_SAMPLE_DELIVERED and fr.decode(msg).ok:
-                    newest = (time.monotonic(), msg)
+                    newest = (now(), msg)
                 continue
             if newest is None:
-                if time.monotonic() > give_up:
+                if now() > give_up:
                     log("inject", "no genuine delivered frame within 10 s to build on: stopped")
                     return 1
                 continue
@@ -99,8 +101,8 @@ def run_inject(at: float) -> int:
                 sleep_until(newest[0] + 0.04)
             bus.send(frame)
             sent += 1
-            log("inject", f"sent {kind} at scene {time.monotonic() - t0:.3f} s")
-            sleep_until(time.monotonic() + 0.03)
+            log("inject", f"sent {kind} at scene {now() - t0:.3f} s")
+            sleep_until(now() + 0.03)
     return 0
 
 
@@ -278,9 +280,11 @@ def run_flood(t1: float, t2: float, bitrate: float = 500e3) -> int:
 
     frame = flood_frame()
     period = busmodel.message_bits(frame).time_s(busmodel.BusTiming(bitrate)) / FLOOD_LOAD
-    with open_bus() as bus:
+    clk = clock("inject")
+    sleep_until = clk.sleep_until  # noqa: F811 (real or virtual time)
+    with clk.bus(open_bus()) as bus:
         ready("inject")
-        t0, _ = wait_for_start(bus)
+        t0, _ = wait_for_start(bus, clock=clk)
         due = t0 + t1
         sleep_until(due)
         n = 0

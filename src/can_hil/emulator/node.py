@@ -78,18 +78,22 @@ def wall_minus_monotonic(tries: int = 8) -> tuple[float, float]:
     return best[1], best[2]
 
 
-def wait_for_start(bus: can.BusABC, timeout: float = START_TIMEOUT_S) -> tuple[float, int]:
+def wait_for_start(
+    bus: can.BusABC, timeout: float = START_TIMEOUT_S, clock: Any = None
+) -> tuple[float, int]:
     """Block until RunControl START (or RUNNING, to join a run under way).
 
-    Returns (t0 on CLOCK_MONOTONIC, run id): START means scene time 0 is LEAD_S
-    later; RUNNING carries the current scene time.
+    Returns (t0 on CLOCK_MONOTONIC, or on `clock`'s time, run id): START means scene
+    time 0 is LEAD_S later; RUNNING carries the current scene time.  The timeout is
+    real time on either clock.
     """
+    rx_time = rx_monotonic if clock is None else clock.rx
     end = time.monotonic() + timeout
     while (left := end - time.monotonic()) > 0:
         msg = bus.recv(timeout=min(left, 0.5))
         if msg is None:
             continue
-        rx = rx_monotonic(msg)
+        rx = rx_time(msg)
         d = fr.decode(msg)
         st = run_control(d)
         if st == fr.RunState.START:

@@ -26,6 +26,7 @@ import os
 import secrets
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -43,6 +44,7 @@ from can_hil.can.netns import PrivateNetns, netns_available
 from can_hil.control.controller import Controller
 from can_hil.emulator import delivery, stallmon
 from can_hil.emulator.rigio import RigIO
+from can_hil.emulator.vclock import START_NS, VirtualClockError, VirtualMaster
 from can_hil.errors import InputError
 from can_hil.model.scenario import Scenario
 
@@ -59,6 +61,7 @@ NAMES = {
 }
 READY_TIMEOUT_S = 60.0
 ACTUATOR_ECUS = ("one", "per-corner")
+CLOCKS = ("real-time", "virtual")
 
 
 def _name(role: str) -> str:
@@ -187,9 +190,11 @@ def run_emulation(
     secoc_key: bytes | None = None,
     vehicle_argv: list[str] | None = None,
     actuator_ecus: str = "one",
+    clock: str = "real-time",
 ) -> dict:
     full = sc.vehicle is not None and sc.vehicle.model == "full"
     _check_full(sc, full, inject, secoc_key, actuator_ecus)
+    virtual = _check_clock(clock, inject)
     env_bus, need_ns, desc = choose_bus(interface, channel)
     if secoc_key is not None:  # the sensor and actuator ECUs get the key; the shaper ignores it
         env_bus = {**env_bus, "CAN_HIL_SECOC": "1", "CAN_HIL_SECOC_KEY": secoc_key.hex()}
@@ -212,7 +217,7 @@ def run_emulation(
     kill_at, restart_at, bad_at = _parse_inject(
         [s for s in inject or [] if not s.startswith(("attacks@", "flood@"))], sc.duration_s
     )
-    if stallmon.enabled():
+    if stallmon.enabled() and not virtual:
         stallmon.default_period()  # a bad CAN_HIL_STALLMON_PERIOD_S is refused here
     bus_analysis = _canbus_analysis(sc, ctrl, secoc_key is not None, full)  # refused before
     out.mkdir(parents=True, exist_ok=True)
@@ -245,6 +250,7 @@ def run_emulation(
     io = RigIO(shm, create=True)
     ns = PrivateNetns() if need_ns else None
     procs: dict[str, Proc] = {}
+    vm = VirtualMaster() if virtual else None
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
     t_start = time.monotonic()
@@ -272,17 +278,26 @@ def run_emulation(
             if ns is not None:
                 cmd = ns.wrap(cmd)
             lp = out / "logs" / f"{role}.log"
+            # the key goes to the ECUs that sign or verify, never to the injector
+            penv = env if role.startswith(("sensor", "actuator")) else _without_key(env)
+            ours = theirs = None
+            if vm is not None:  # the node's channel to the clock master, inherited
+                ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+                penv = {**penv, "CAN_HIL_CLOCK_FD": str(theirs.fileno())}
             p = subprocess.Popen(
                 cmd,
                 stdout=subprocess.PIPE,
                 stderr=open(lp, "ab"),
-                # the key goes to the ECUs that sign or verify, never to the injector
-                env=env if role.startswith(("sensor", "actuator")) else _without_key(env),
+                env=penv,
                 stdin=subprocess.PIPE if role == "bench" else subprocess.DEVNULL,
                 text=True,
                 start_new_session=True,
+                pass_fds=() if theirs is None else (theirs.fileno(),),
             )
             pr = Proc(role, p, lp)
+            if vm is not None and ours is not None and theirs is not None:
+                theirs.close()
+                vm.add(role, ours, lambda: p.poll() is None)
 
             def pump() -> None:
                 for line in p.stdout:  # type: ignore[union-attr]
@@ -295,7 +310,7 @@ def run_emulation(
             procs[role] = pr
             return pr
 
-        if env_bus.get("CAN_INTERFACE") == "socketcan" and shutil.which("candump"):
+        if env_bus.get("CAN_INTERFACE") == "socketcan" and shutil.which("candump") and not virtual:
             # the real can-utils recorder beside ours: candump.log is what a user would see
             ch = env_bus.get("CAN_CHANNEL") or os.environ.get("CAN_CHANNEL", "vcan0")
             cd = subprocess.Popen(
@@ -307,7 +322,7 @@ def run_emulation(
             procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
             procs["candump"].expected_exit = True
             procs["candump"].ready.set()
-        if stallmon.enabled():  # first in, last out: it witnesses the whole run
+        if stallmon.enabled() and not virtual:  # first in, last out: it witnesses the run
             start("stallmon")
         for role in _roles(full, actuator_ecus):
             start(role)
@@ -318,14 +333,20 @@ def run_emulation(
         if flood is not None:
             start("inject", ["--at", str(flood[0]), "--flood-until", str(flood[1])])
         _wait_ready(list(procs.values()))
-        say(f"can-hil run: {len(procs)} processes ready; running {sc.describe()} in real time")
-        procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
-        procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
+        say(
+            f"can-hil run: {len(procs)} processes ready; running {sc.describe()} in "
+            + ("virtual time (lock-step)" if virtual else "real time")
+        )
+        if vm is not None:  # the clock master runs the nodes to their end
+            _run_virtual(vm, sc, say if progress else None)
+        else:
+            procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
+            procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
         t0 = time.monotonic() + 0.5
         end = t0 + sc.duration_s
         killed = restarted = False
         last_print = 0.0
-        while True:
+        while vm is None:  # real time: supervise the run until the rig is done
             t = time.monotonic()
             scene = t - t0
             if kill_at is not None and not killed and scene >= kill_at:
@@ -346,7 +367,8 @@ def run_emulation(
                 say(f"  scene time {min(scene, sc.duration_s):5.1f} / {sc.duration_s:.1f} s")
                 last_print = t
             time.sleep(0.05)
-        procs["bench"].popen.stdin.write("stop\n")  # type: ignore[union-attr]
+        if vm is None:
+            procs["bench"].popen.stdin.write("stop\n")  # type: ignore[union-attr]
         procs["bench"].popen.stdin.close()  # type: ignore[union-attr]
         if "candump" in procs:
             try:
@@ -394,9 +416,53 @@ def run_emulation(
     if full:
         from can_hil.emulator.vehicle_summary import summarize_vehicle
 
-        return summarize_vehicle(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall)
-    summary = summarize(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall)
+        return summarize_vehicle(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, clock=clock)
+    summary = summarize(sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, clock=clock)
     return summary
+
+
+def _check_clock(clock: str, inject: list[str] | None) -> bool:
+    """True for virtual time; what it cannot run is refused before anything starts."""
+    if clock not in CLOCKS:
+        raise InputError(f"--clock must be one of {', '.join(CLOCKS)}")
+    if clock != "virtual":
+        return False
+    for s in inject or []:
+        if s.startswith(("attacks@", "kill-sensor@")):
+            raise InputError(
+                f"--inject {s}: not in virtual time (--clock virtual runs bad-frames@T and "
+                "flood@T1:T2; use the real-time clock for this fault)"
+            )
+    return True
+
+
+def _run_virtual(vm: VirtualMaster, sc: Scenario, say: Any) -> None:
+    """Run the nodes in lock-step virtual time: the bench starts the run at the first
+    instant and stops it when the rig has done its last step."""
+    from can_hil.can.frames import LEAD_S
+
+    vm.post("bench", "start", START_NS)
+    vm.exit_hook = lambda role: vm.post("bench", "stop", vm.T) if role == "rig" else None
+    t0 = START_NS + round(LEAD_S * 1e9)
+    shown = [0]
+
+    def progress(t: int) -> None:
+        s = (t - t0) // 1_000_000_000
+        if say is not None and s > shown[0] and s <= sc.duration_s:
+            shown[0] = s
+            say(f"  scene time {float(s):5.1f} / {sc.duration_s:.1f} s (virtual)")
+
+    w0 = time.monotonic()
+    try:
+        vm.run(progress=progress)
+    except VirtualClockError as exc:
+        raise RunFailed(str(exc)) from None
+    vm.wall_s = time.monotonic() - w0
+    if say is not None:
+        say(
+            f"can-hil run: virtual time {(vm.T - START_NS) / 1e9:.3f} s in {vm.turns} turns, "
+            f"{vm.frames} frames, {vm.wall_s:.2f} s of real time"
+        )
 
 
 def _check_full(
@@ -565,9 +631,13 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     from the emulated run by the spread of delay realizations (about +-2 % RMS
     on the bump) and more.  The replay releases exactly the samples the sensor
     ECU released (sensor-*.json `released_seq`) and applies each at the step
-    it reached the actuator (actuator.npz `valid_samples`: seq, step), so what
-    remains of a difference is the emulator's own: float32 or C, the measured
-    rho, the actuator's and the rig's timing.  `unmatched`: released samples
+    it reached the actuator (actuator.npz `valid_samples`: seq, step); and it
+    runs the controller as the actuator ECU does: step by step with the run's
+    law (actuator.json `law`: the numpy runtime or the C step), on y as the
+    frame carries it (the DBC's resolution) and on rho measured from the
+    previous step's forces (actuator_ecu.RhoMeter).  So what remains of a
+    difference is the emulator's timing: none in virtual time (equal to
+    rounding), the rig's and the ECUs' lateness in real time.  `unmatched`: released samples
     that never reached the actuator (lost, or sent while it was in the safe
     state), given a seeded delay; `trigger_disagreements`: samples where the
     rule of eq. 16 on the replay's own y decides otherwise.  Those lie in the
@@ -584,10 +654,17 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     p, sensors = out / "actuator.npz", sorted(out.glob("sensor-*.json"))
     if not p.exists() or not sensors:
         return None
+    from can_hil.can import frames as fr
+    from can_hil.emulator.actuator_ecu import RhoMeter
+    from can_hil.firmware.runtime import make_runtime
+
     with np.load(p) as a:
         # every valid sample with the step it arrived in, also one a newer sample
         # superseded in the same step (the offline loop delivers both there too)
         acc = a["valid_samples"]
+    act = (
+        json.loads((out / "actuator.json").read_text()) if (out / "actuator.json").exists() else {}
+    )
     released: set[int] = set()
     for f in sensors:
         released.update(int(q) for q in json.loads(f.read_text()).get("released_seq", []))
@@ -599,7 +676,14 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     law = sc.delay if sc.delay in DISTRIBUTIONS else "uniform"
     net = ReplayDelay(arrivals, tau_m, tau_M, seed=sc.seed, distribution=law)
     trig = ReplayTrigger(ctrl.trigger.eps, ctrl.trigger.Omega, released)
-    r = simulate(sc, ctrl, delay=net, trigger=trig)
+    meter = RhoMeter(ctrl.rho_bounds[1])
+
+    def carry(i: int, y: np.ndarray) -> np.ndarray:  # y as the SensorSample frame has it
+        d = fr.decode(fr.encode_sensor_sample(i, float(y[0]), float(y[1]), 0, clip=True))
+        return np.array([float(d["BodyAccel"]), float(d["SuspDefl"])])
+
+    rt = make_runtime(ctrl, sc.step_s, act.get("law", "numpy"))
+    r = simulate(sc, ctrl, runtime=rt, delay=net, trigger=trig, measure=meter.update, carry=carry)
     return {
         "rms_accel_mps2": rms(r.accel),
         "transmitted": r.transmitted,
@@ -607,7 +691,8 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
         "unmatched": net.unmatched,
         "trigger_disagreements": trig.disagreements,
         "source": "sensor-*.json released_seq and actuator.npz valid_samples (seq, arrival "
-        "step) replayed by the offline simulator",
+        "step) replayed by the offline simulator step by step with the run's control law, "
+        "DBC-quantized y and measured rho",
     }
 
 
@@ -629,6 +714,7 @@ def summarize(
     law: str = "numpy",
     bus_desc: str = "",
     wall_s: float | None = None,
+    clock: str = "real-time",
 ) -> dict:
     """summary.json: the simulate --json keys from the rig and the bus log, plus checks."""
     from can_hil.sim.metrics import rms, run_summary
@@ -647,7 +733,9 @@ def summarize(
     log = buslog.read(src)
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     stalls = stallmon.load(out)
-    if stalls is None and log.t0 is not None and (out / "shaper_delays.csv").exists():
+    # virtual time has no host stalls: the shaper's record is a real-time witness only
+    real = clock != "virtual"
+    if stalls is None and real and log.t0 is not None and (out / "shaper_delays.csv").exists():
         stalls = stallmon.from_shaper_log(out / "shaper_delays.csv", log.t0)
     checks = delivery.delivery_check(log, h, tau_m, tau_M, stalls)
     d: dict[str, Any] = {"controller": ctrl.name}
@@ -701,6 +789,7 @@ def summarize(
             if replay is None
             else 100 * (d["rms_accel_mps2"] / replay["rms_accel_mps2"] - 1),
             "wall_time_s": wall_s,
+            "clock": clock,
         }
     )
     for role in ("rig", "actuator", "shaper"):
@@ -720,7 +809,7 @@ def format_run(d: dict) -> str:
     c = d["bus_checks"]
     lines = [
         f"emulated run: controller {d['controller']} | {d['road']} | fault {d['fault']} | "
-        f"seed {d['seed']} | law {d['law']} | bus {d['bus']}",
+        f"seed {d['seed']} | law {d['law']} | bus {d['bus']} | clock {d.get('clock', 'real-time')}",
         f"  RMS body acceleration      {d['rms_accel_mps2']:.4f} m/s^2 (offline simulator "
         f"{d['offline_rms_accel_mps2']:.4f}, {d['rms_vs_offline_percent']:+.2f} %; passive "
         f"{d['passive_rms_accel_mps2']:.4f})",

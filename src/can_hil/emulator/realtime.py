@@ -2,12 +2,18 @@
 
 All processes of a run share CLOCK_MONOTONIC (one machine), so the run's
 time base is a single number t0: step k of period dt is due at t0 + k dt.
+
+Every node loop reads time through a Clock (`clock()`): RealClock is
+CLOCK_MONOTONIC as above; with `can-hil run --clock virtual` the orchestrator
+gives each node a channel to its clock master and `clock()` returns the
+lock-step virtual clock instead (emulator/vclock.py).
 """
 
 from __future__ import annotations
 
 import os
 import time
+from typing import Any
 
 import numpy as np
 
@@ -58,6 +64,61 @@ def sleep_until(deadline: float, spin_s: float | None = None) -> float:
     return t
 
 
+class RealClock:
+    """Real time: CLOCK_MONOTONIC, sleeping with sleep_until, the bus as it is."""
+
+    virtual = False
+    name = "real-time"
+
+    def now(self) -> float:
+        return now()
+
+    def sleep_until(self, deadline: float) -> float:
+        return sleep_until(deadline)
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+    def bus(self, bus: Any) -> Any:
+        """The bus a node uses: the bus itself in real time."""
+        return bus
+
+    def rx(self, msg: Any) -> float:
+        """A received frame's reception time on this clock (s)."""
+        from can_hil.emulator.node import rx_monotonic
+
+        return rx_monotonic(msg)
+
+    def wall_offset(self) -> float:
+        """Receive timestamp minus this clock (s): frames carry wall-clock stamps."""
+        from can_hil.emulator.node import wall_minus_monotonic
+
+        return wall_minus_monotonic()[0]
+
+    def command(self) -> str | None:
+        """A command the clock master sent with a wake-up (virtual time only)."""
+        return None
+
+
+REAL = RealClock()
+_CLOCK: Any = None
+
+
+def clock(role: str = "") -> Any:
+    """This process's clock: the virtual clock when started by `can-hil run --clock virtual`
+    (CAN_HIL_CLOCK_FD, the channel to the clock master), else real time."""
+    global _CLOCK
+    if _CLOCK is None:
+        fd = os.environ.get("CAN_HIL_CLOCK_FD")
+        if fd:
+            from can_hil.emulator.vclock import VirtualClock
+
+            _CLOCK = VirtualClock(int(fd), role)
+        else:
+            _CLOCK = REAL
+    return _CLOCK
+
+
 class StepClock:
     """Step k is due at t0 + k dt.  wait() returns the step to run now.
 
@@ -65,8 +126,9 @@ class StepClock:
     controller keep their exact step time); each step's lateness is logged.
     """
 
-    def __init__(self, t0: float, dt: float, max_log: int = 2_000_000) -> None:
+    def __init__(self, t0: float, dt: float, max_log: int = 2_000_000, clock: Any = None) -> None:
         self.t0, self.dt = t0, dt
+        self.clock = REAL if clock is None else clock
         self.k = 0
         self.woke = t0
         self.late = np.zeros(min(max_log, 1 << 16))
@@ -79,7 +141,7 @@ class StepClock:
     def wait(self) -> int:
         """Block until step self.k is due; record its lateness (s); return k and advance."""
         d = self.due(self.k)
-        self.woke = sleep_until(d)
+        self.woke = sleep_until(d) if self.clock is REAL else self.clock.sleep_until(d)
         late = self.woke - d
         if self.n >= self.late.size and self.late.size < self.max_log:
             self.late = np.resize(self.late, min(self.late.size * 2, self.max_log))

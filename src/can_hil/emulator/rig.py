@@ -17,7 +17,7 @@ import numpy as np
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from can_hil.emulator.realtime import StepClock, try_realtime
+from can_hil.emulator.realtime import StepClock, clock, try_realtime
 from can_hil.emulator.rigio import RigIO
 from can_hil.model.plant import discretize_plant, normalized_tyre_load
 from can_hil.model.scenario import Scenario
@@ -37,16 +37,17 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
     prev_cmd = 0  # steps that applied an older command than the step's own
     io = RigIO(shm)
     io.write_plant(-1, -dt, 0.0, 0.0, 0.0, 0.0, float(rho[0]))
-    with open_bus() as bus:
+    clk = clock("rig")
+    with clk.bus(open_bus()) as bus:
         if announce:
             ready("rig")
-        t0, run_id = wait_for_start(bus)
-        clock = StepClock(t0 + 0.5 * dt, dt)
-        rt_sched = try_realtime("rig")
+        t0, run_id = wait_for_start(bus, clock=clk)
+        steps = StepClock(t0 + 0.5 * dt, dt, clock=clk)
+        rt_sched = not clk.virtual and try_realtime("rig")
         x = X[0]
         stopped = False
         for k in range(n):
-            clock.wait()
+            steps.wait()
             kc, u, _ = io.read_command()
             if kc < k - STALE_STEPS:
                 u, late_cmd = 0.0, late_cmd + 1
@@ -87,7 +88,7 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
             "steps": n,
             "stale_commands": late_cmd,
             "older_command_steps": prev_cmd,
-            "timing": clock.stats(),
+            "timing": steps.stats(),
             "sched_fifo": rt_sched,
             "stopped_early": stopped,
         },

@@ -10,7 +10,6 @@ trigger from a dead sensor.
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import can
@@ -22,7 +21,7 @@ from can_hil.can.bus import open_bus
 from can_hil.control.controller import Controller
 from can_hil.control.trigger import EventTrigger
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from can_hil.emulator.realtime import now, sleep_until, try_realtime
+from can_hil.emulator.realtime import clock, try_realtime
 from can_hil.emulator.rigio import attach_rig
 from can_hil.model.scenario import Scenario
 
@@ -53,12 +52,15 @@ def run_sensor(
     def tx(m: can.Message) -> can.Message:
         return m if sender is None else secured.secure(m, sender)
 
-    with open_bus() as bus:
+    clk = clock(role)
+    now, sleep_until = clk.now, clk.sleep_until
+    with clk.bus(open_bus()) as bus:
         ready(role)
-        t0, run_id = wait_for_start(bus)
+        t0, run_id = wait_for_start(bus, clock=clk)
         if sender is not None:  # lets the actuator's receiver (re)synchronise
             bus.send(secured.sync_frame(sender))
-        try_realtime("sensor")
+        if not clk.virtual:
+            try_realtime("sensor")
         stopped = False
         i0 = max(0, int(np.ceil((now() - t0) / h)))  # > 0 when joining a run under way
         if i0:
@@ -69,7 +71,7 @@ def run_sensor(
             # wait for the rig's step i*sps (it runs half a step after the due time)
             deadline = due + 5 * sc.step_s
             while (p := io.read_plant()).k < i * sps and now() < deadline:
-                time.sleep(0.0001)
+                clk.sleep(0.0001)  # virtual time: the rig's step is at due + dt / 2
             late.append(now() - due)
             if p.k != i * sps:
                 off_step += 1  # the rig was late or ahead: this is not exactly y(i h)

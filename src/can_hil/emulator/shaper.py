@@ -36,11 +36,10 @@ from can_hil.emulator.node import (
     log,
     ready,
     run_control,
-    rx_monotonic,
     wait_for_start,
     write_json,
 )
-from can_hil.emulator.realtime import now, sleep_until, try_realtime
+from can_hil.emulator.realtime import clock, try_realtime
 from can_hil.model.network import CanBusConfig
 
 # at import, before READY: imported at the first corner's frame it cost 30-50 ms and
@@ -176,13 +175,15 @@ def run_shaper(
     canbus: CanBusConfig | None = None,
     full: bool = False,
 ) -> int:
-    with open_bus() as bus:
+    clk = clock("shaper")
+    now, sleep_until = clk.now, clk.sleep_until
+    with clk.bus(open_bus()) as bus:
         ready("shaper")
         if time_base == "seq":
-            t0, run_id = wait_for_start(bus)
+            t0, run_id = wait_for_start(bus, clock=clk)
         else:
             t0, run_id = now(), 0
-        rt_sched = try_realtime("shaper")
+        rt_sched = not clk.virtual and try_realtime("shaper")
         sh: Shaper
         if canbus is None:
             sh = Shaper(h, tau_m, tau_M, seed, t0, time_base, distribution=distribution)
@@ -198,7 +199,7 @@ def run_shaper(
 
         def take(msg: can.Message) -> bool:
             """Offer a received frame to the shaper; True for RunControl STOP or ABORT."""
-            rx = rx_monotonic(msg)
+            rx = clk.rx(msg)
             sh.observe(msg, rx)
             if msg.arbitration_id == fr.ID_RUN_CONTROL:
                 return run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT)

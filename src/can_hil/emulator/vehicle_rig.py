@@ -19,7 +19,7 @@ import numpy as np
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
-from can_hil.emulator.realtime import StepClock, try_realtime
+from can_hil.emulator.realtime import StepClock, clock, try_realtime
 from can_hil.emulator.rig import STALE_STEPS
 from can_hil.emulator.rigio import RigIO
 from can_hil.model.scenario import Scenario
@@ -48,14 +48,15 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
     late_cmd = np.zeros(4, dtype=int)
     for j, io in enumerate(ios):
         io.write_plant(-1, -dt, 0.0, 0.0, 0.0, 0.0, float(rho[0, j]))
-    with open_bus() as bus:
+    clk = clock("rig")
+    with clk.bus(open_bus()) as bus:
         ready("rig")
-        t0, run_id = wait_for_start(bus)
-        clock = StepClock(t0 + 0.5 * dt, dt)
-        rt_sched = try_realtime("rig")
+        t0, run_id = wait_for_start(bus, clock=clk)
+        steps = StepClock(t0 + 0.5 * dt, dt, clock=clk)
+        rt_sched = not clk.virtual and try_realtime("rig")
         stopped = False
         for k in range(n):
-            clock.wait()
+            steps.wait()
             for j, io in enumerate(ios):
                 kc, uj, _ = io.read_command()
                 if kc < k - STALE_STEPS:
@@ -101,7 +102,7 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
             "plant": "full vehicle (model/vehicle.py)",
             "steps": n,
             "stale_commands": dict(zip(CORNERS, map(int, late_cmd), strict=True)),
-            "timing": clock.stats(),
+            "timing": steps.stats(),
             "sched_fifo": rt_sched,
             "stopped_early": stopped,
         },

@@ -43,6 +43,7 @@ def summarize_vehicle(
     law: str = "numpy",
     bus_desc: str = "",
     wall_s: float | None = None,
+    clock: str = "real-time",
 ) -> dict[str, Any]:
     from can_hil.sim.simulate import network_bounds
 
@@ -51,7 +52,9 @@ def summarize_vehicle(
     log = buslog.read(out / "bus.log")
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     stalls = stallmon.load(out)
-    if stalls is None and log.t0 is not None and (out / "shaper_delays.csv").exists():
+    # virtual time has no host stalls: the shaper's record is a real-time witness only
+    real = clock != "virtual"
+    if stalls is None and real and log.t0 is not None and (out / "shaper_delays.csv").exists():
         stalls = stallmon.from_shaper_log(out / "shaper_delays.csv", log.t0)
     sensors = {
         c: [json.loads(p.read_text()) for p in sorted(out.glob(f"sensor-{c}-*.json"))]
@@ -124,6 +127,7 @@ def summarize_vehicle(
             # released samples due at a corner's actuator loop within the run, never reached
             "samples_due_not_reached": lost,
             "wall_time_s": wall_s,
+            "clock": clock,
         }
     )
     for role in ("rig", "shaper"):
@@ -204,7 +208,7 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
     lines = [
         f"emulated full-vehicle run: controller {d['controller']} | {d['road']} | fault "
         f"{d['fault']} | seed {d['seed']} (delay seeds {d['delay_seeds']}) | law {d['law']} | "
-        f"bus {d['bus']}",
+        f"bus {d['bus']} | clock {d.get('clock', 'real-time')}",
         f"  heave RMS   {d['heave_rms_mps2']:.4f} m/s^2 (offline {o['heave_rms_mps2']:.4f}, "
         f"{pc['heave']:+.2f} %; passive {d['passive_heave_rms_mps2']:.4f}), max "
         f"{d['heave_max_mps2']:.4f} m/s^2 (offline {o['heave_max_mps2']:.4f})",

@@ -17,6 +17,7 @@ packet grid run step by step with that runtime in place of the batched DOFC.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,6 +111,8 @@ def simulate(
     runtime: ControllerRuntime | None = None,
     delay: BoundedDelay | None = None,
     trigger: EventTrigger | None = None,
+    measure: Callable[[float, float], float] | None = None,
+    carry: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> SimResult:
     """Run scenario `sc` with controller `ctrl` (None = passive, u = 0).
 
@@ -119,12 +122,15 @@ def simulate(
     a ReplayDelay re-runs the arrivals an emulated run recorded.
     trigger: the event trigger (default: the controller's); a ReplayTrigger
     re-runs the release decisions an emulated run made.
+    measure (with runtime): the rho the controller steps with, from the previous step's
+    (applied force N, delivered force N) as an ECU measures it (default: the true rho);
+    carry (with runtime): sample i's y as the packet carries it (default: exact).
     """
     with np.errstate(over="ignore", invalid="ignore"):
         if runtime is not None:
             if ctrl is None:
                 raise InputError("a controller runtime needs its controller")
-            return _simulate_stepwise(sc, ctrl, runtime, delay, trigger)
+            return _simulate_stepwise(sc, ctrl, runtime, delay, trigger, measure, carry)
         return _simulate_batched(sc, ctrl, dt, delay, trigger)
 
 
@@ -256,6 +262,8 @@ def _simulate_stepwise(
     rt: ControllerRuntime,
     net: BoundedDelay | None = None,
     trigger: EventTrigger | None = None,
+    measure: Callable[[float, float], float] | None = None,
+    carry: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> SimResult:
     """The closed loop one step at a time with the controller runtime `rt`.
 
@@ -281,19 +289,21 @@ def _simulate_stepwise(
     sampled = 0
     limit = sc.duration_s - 1e-12
     rt.reset()
+    u_prev = uf = 0.0
     for k in range(n):
         while pending and pending[0][0] <= k:
             _, i, y = pending.popleft()
             rt.on_sample(i, y)
-        u[k] = rt.step(float(rho[k]))
+        u[k] = rt.step(float(rho[k]) if measure is None else measure(u_prev, float(uf)))
         uf = rho[k] * u[k]
+        u_prev = float(u[k])
         if k % sps == 0 and (k // sps) * h < limit:
             i = k // sps
             y = plant.C1 @ x[k] + plant.D1 * uf
             sampled += 1
             if trig.check(y):
                 arr, tau = delay.schedule_steps(k, dt)
-                pending.append((arr, i, y))
+                pending.append((arr, i, y if carry is None else carry(i, y)))
                 log.append((i, i * h, arr * dt, tau))
         x[k + 1] = plant.Phi @ x[k] + plant.Gu * uf + road_term[k]
         if k % BLOCK == BLOCK - 1 or k == n - 1:
