@@ -68,6 +68,8 @@ def run_sensor(
         for i in range(i0, n_samples):
             due = t0 + i * h
             sleep_until(due)
+            if clk.virtual:  # the rig's step is half a step on: one wake-up there, not polls
+                sleep_until(due + 0.5 * sc.step_s)
             # wait for the rig's step i*sps (it runs half a step after the due time)
             deadline = due + 5 * sc.step_s
             while (p := io.read_plant()).k < i * sps and now() < deadline:

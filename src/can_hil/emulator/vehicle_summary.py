@@ -130,6 +130,18 @@ def summarize_vehicle(
             "clock": clock,
         }
     )
+    from can_hil.emulator.vehicle_replay import replay_vehicle
+
+    replay = replay_vehicle(sc, ctrl, out)
+    d["replay"] = replay
+    d["rms_vs_replay_percent"] = (
+        None
+        if replay is None
+        else {
+            "heave": _pct(d["heave_rms_mps2"], replay["heave_rms_mps2"]),
+            "pitch": _pct(d["pitch_rms_radps2"], replay["pitch_rms_radps2"]),
+        }
+    )
     for role in ("rig", "shaper"):
         p = out / f"{role}.json"
         if p.exists():
@@ -217,6 +229,13 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
         f"{d['pitch_max_radps2']:.4f} rad/s^2 (offline {o['pitch_max_radps2']:.4f})",
         f"  roll RMS    {d['roll_rms_radps2']:.4f} rad/s^2 (offline {o['roll_rms_radps2']:.4f})",
     ]
+    rp, rpc = d.get("replay"), d.get("rms_vs_replay_percent")
+    if rp and rpc:
+        lines.append(
+            f"  offline replay of its network events: heave RMS {rp['heave_rms_mps2']:.4f} m/s^2 "
+            f"({rpc['heave']:+.2e} %), pitch RMS {rp['pitch_rms_radps2']:.4f} rad/s^2 "
+            f"({rpc['pitch']:+.2e} %)"
+        )
     load = d["bus_load"].get("bus_load_percent", {})
     nan = float("nan")
     for c, cd in d["corners"].items():
