@@ -1,7 +1,11 @@
 """The emulator end to end: separate processes on udp_multicast in a private namespace.
 
-Each test runs `can-hil run` in real time (10 s of scene time) and checks the
-run from what a user gets: the candump log, the rig's series and the JSON files.
+Each test runs `can-hil run` (10 s of scene time) and checks the run from what a
+user gets: the candump log, the rig's series and the JSON files.  The tests of
+results run in virtual time (`--clock virtual`: the same processes and bus, time
+in lock-step, so the numbers do not depend on the host's load and the run equals
+the offline replay of its own network events); those of real-time behaviour
+(the stall monitor, a sensor killed and restarted, a dead ECU, Ctrl-C) in real time.
 """
 
 from __future__ import annotations
@@ -56,18 +60,30 @@ def assert_cleaned_up(out: Path) -> None:
     assert res["shm"] not in shm_blocks()
 
 
+VIRTUAL = ("--clock", "virtual")
+# what the injector sends (emulator/inject.py), as the actuator's gate names its rejection
+BAD_KINDS = (
+    "unknown_id",
+    "wrong_dlc",
+    "e2e_crc",
+    "out_of_range",
+    "seq_repeated",
+    "e2e_counter_wrong_sequence",
+)
+BUMP = ("run", "--scenario", "bump", "--controller", "paper", "--quiet", "--json", *VIRTUAL)
+
+
 @pytest.fixture(scope="module")
 def bump_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bump")
-    p = run_cli(
-        "run", "--scenario", "bump", "--controller", "paper", "--out", str(out), "--quiet", "--json"
-    )
+    p = run_cli(*BUMP, "--out", str(out), timeout=300)
     assert p.returncode == 0, p.stderr
     return out, json.loads(p.stdout), p
 
 
 def test_bump_bus_log_shows_only_released_samples_delivered_in_bounds(bump_run):
     out, summary, _ = bump_run
+    assert summary["clock"] == "virtual"
     log = buslog.read(out / "bus.log")  # the candump log alone
     sensor = [json.loads(p.read_text()) for p in out.glob("sensor-*.json")]
     assert len(sensor) == 1
@@ -76,15 +92,13 @@ def test_bump_bus_log_shows_only_released_samples_delivered_in_bounds(bump_run):
     assert released == sensor[0]["released_seq"]
     assert 10 < len(released) < 250  # well below the 500 samples of time triggering
     assert sensor[0]["sampled"] == 500
-    stalls = stallmon.load(out)  # the stall monitor ran through the whole run
-    assert stalls is not None and stalls["loops"] > 0.9 * 10.0 / stalls["period_s"], stalls
-    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX, stalls)
+    assert stallmon.load(out) is None  # virtual time has no host stalls to witness
+    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX)
     assert c["lost"] == 0 and c["duplicated"] == 0 and c["foreign"] == 0
     assert c["in_order"] and c["same_sequence"]
-    # never early; late only while the machine stalled us, measured independently
-    assert c["delays_below_min"] == 0 and TAU_M <= c["delay_min_s"]
-    assert c["delays_out_of_bounds_unexplained"] == 0, c
-    assert c["delays_late_during_stalls"] <= 0.1 * c["genuine_delivered"], c
+    # in virtual time every delivery is within the bounds, whatever the host's load
+    assert c["delays_out_of_bounds"] == 0 and TAU_M <= c["delay_min_s"], c
+    assert c["delay_max_s"] <= TAU_M_MAX, c
     assert log.errors == {}
     assert summary["bus_checks"] == c
 
@@ -108,7 +122,10 @@ def test_bump_rig_matches_offline_and_beats_passive(bump_run):
     rp = replay_offline(load("bump"), controller.load("paper"), out)
     assert rp is not None and rp["unmatched"] == 0, rp
     assert rp["transmitted"] == len(buslog.read(out / "bus.log").released)
-    assert abs(rms / rp["rms_accel_mps2"] - 1) < 0.01, (rms, rp)
+    # in virtual time nothing is left: the replay equals the run to rounding
+    assert rp["trigger_disagreements"] == 0
+    assert rms == pytest.approx(rp["rms_accel_mps2"], rel=1e-9, abs=0.0), (rms, rp)
+    assert abs(s["rms_vs_replay_percent"]) < 1e-7
     assert s["replay"] == rp
     assert rms < s["passive_rms_accel_mps2"]
     assert rig["t"].size == 10_000
@@ -116,6 +133,100 @@ def test_bump_rig_matches_offline_and_beats_passive(bump_run):
     assert a["rejected"] == {} and a["events"] == [] and a["missing_history"] == 0
     assert a["accepted_samples"] <= len(buslog.read(out / "bus.log").released)
     assert s["samples_due_not_reached"] == []
+    # every step on time: in virtual time a step runs at its instant (to float rounding)
+    assert a["timing"]["deadline_misses"] == 0 and a["timing"]["jitter_max_ms"] < 1e-6
+    assert rig["t"].size == json.loads((out / "rig.json").read_text())["timing"]["steps"]
+
+
+def _same_run(a: Path, b: Path, sa: dict, sb: dict) -> None:
+    """Two virtual runs of one scenario: the same summary (but for what names the run
+    instance: its random run id, namespace and wall time), series and bus traffic."""
+    skip = {"bus", "wall_time_s"}
+
+    def norm(d: dict) -> dict:
+        return {
+            k: ({kk: vv for kk, vv in v.items() if kk != "run_id"} if isinstance(v, dict) else v)
+            for k, v in d.items()
+            if k not in skip
+        }
+
+    assert norm(sa) == norm(sb)
+    for f in ("rig.npz", "actuator.npz"):
+        x, y = np.load(a / f), np.load(b / f)
+        assert x.files == y.files
+        for k in x.files:
+            assert np.array_equal(x[k], y[k]), (f, k)
+    la, lb = buslog.read(a / "bus.log"), buslog.read(b / "bus.log")
+    # frame for frame, stamp for stamp; RunControl carries the run's random id
+    fa = [(t, m.arbitration_id, bytes(m.data)) for t, m, _ in la.frames]
+    fb = [(t, m.arbitration_id, bytes(m.data)) for t, m, _ in lb.frames]
+    assert len(fa) == len(fb)
+    for x, y in zip(fa, fb, strict=True):
+        assert x[:2] == y[:2] and (x[2] == y[2] or x[1] == fr.ID_RUN_CONTROL), (x, y)
+
+
+def test_virtual_run_gives_the_same_results_twice(bump_run, tmp_path):
+    out, s, _ = bump_run
+    p = run_cli(*BUMP, "--out", str(tmp_path), timeout=300)
+    assert p.returncode == 0, p.stderr
+    _same_run(out, tmp_path, s, json.loads(p.stdout))
+
+
+def test_virtual_run_on_one_loaded_core_gives_the_same_results(bump_run, tmp_path):
+    """The whole run pinned to CPU 0 beside a busy loop pinned there too: slower in real
+    time, the same numbers."""
+    out, s, _ = bump_run
+    burner = subprocess.Popen(
+        ["taskset", "-c", "0", sys.executable, "-c", "while True: pass"],
+        start_new_session=True,
+    )
+    try:
+        p = subprocess.run(
+            [
+                "taskset",
+                "-c",
+                "0",
+                sys.executable,
+                "-m",
+                "can_hil.cli",
+                *BUMP,
+                "--out",
+                str(tmp_path),
+            ],
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=900,
+        )
+    finally:
+        burner.kill()
+        burner.wait()
+    assert p.returncode == 0, p.stderr
+    _same_run(out, tmp_path, s, json.loads(p.stdout))
+
+
+def test_virtual_time_refuses_what_it_cannot_run(tmp_path):
+    for spec in ("kill-sensor@4:6", "attacks@0.3"):
+        extra = ("--secoc", "--secoc-test-key") if spec.startswith("attacks") else ()
+        p = run_cli(*BUMP, "--out", str(tmp_path), *extra, "--inject", spec, timeout=60)
+        assert p.returncode == 2, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and "not in virtual time" in lines[0], p.stderr
+    assert not (tmp_path / "logs").exists()  # refused before anything started
+
+
+def test_virtual_bad_frames_never_reach_the_controller(tmp_path):
+    p = run_cli(*BUMP, "--out", str(tmp_path), "--duration", "5", "--inject", "bad-frames@2.5")
+    assert p.returncode == 0, p.stderr
+    a = json.loads((tmp_path / "actuator.json").read_text())
+    rej = a["rejected"]
+    for kind in BAD_KINDS:
+        assert rej.get(kind, 0) == 1, (kind, rej)
+    assert a["events"] == []
+    s = json.loads(p.stdout)
+    assert s["samples_due_not_reached"] == [] and s["bus_checks"]["foreign"] >= 1
+    # the rejected frames changed nothing the controller saw: the replay still equals it
+    assert abs(s["rms_vs_replay_percent"]) < 1e-7
 
 
 def test_bump_run_folder_and_cleanup(bump_run):
@@ -183,15 +294,13 @@ def test_bad_frames_and_dead_sensor_never_reach_the_controller(tmp_path):
     assert p.returncode == 0, p.stderr
     a = json.loads((tmp_path / "actuator.json").read_text())
     rej = a["rejected"]
-    for kind in (
-        "unknown_id",
-        "wrong_dlc",
-        "e2e_crc",
-        "out_of_range",
-        "seq_repeated",
-        "e2e_counter_wrong_sequence",
-    ):
+    for kind in BAD_KINDS:
         assert rej.get(kind, 0) >= 1, (kind, rej)
+    stalls = stallmon.load(tmp_path)  # the stall monitor ran through the whole run
+    assert stalls is not None and stalls["loops"] > 0.9 * 10.0 / stalls["period_s"], stalls
+    c = delivery.delivery_check(buslog.read(tmp_path / "bus.log"), H, TAU_M, TAU_M_MAX, stalls)
+    # never early; late only while the machine stalled us, measured independently
+    assert c["delays_below_min"] == 0 and c["delays_out_of_bounds_unexplained"] == 0, c
     # every sample that passed the gate is a released frame's sample, value for value
     log = buslog.read(tmp_path / "bus.log")
     released = {

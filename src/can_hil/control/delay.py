@@ -96,7 +96,9 @@ class ReplayDelay(BoundedDelay):
     saw (the emulator's own randomness and timing taken out, so what is left
     of a difference is the emulator's).  A packet the recorded run never
     applied (its trigger decided otherwise, or the sample was lost) gets a
-    seeded draw, as BoundedDelay would, and is counted in `unmatched`.
+    seeded draw, as BoundedDelay would, and is counted in `unmatched`; with
+    lost="drop" it never arrives instead (arrival step -1: the step-by-step
+    simulation drops it), as it never reached the recorded run's controller.
     """
 
     def __init__(
@@ -106,9 +108,11 @@ class ReplayDelay(BoundedDelay):
         tau_M: float,
         seed: int = 0,
         distribution: str = "uniform",
+        lost: str = "draw",
     ) -> None:
         super().__init__(tau_m, tau_M, seed=seed, distribution=distribution)
         self.arrivals = dict(arrivals)
+        self.lost = lost
         self.matched = 0
         self.unmatched = 0
 
@@ -116,6 +120,8 @@ class ReplayDelay(BoundedDelay):
         a = self.arrivals.get(int(send_step))
         if a is None:
             self.unmatched += 1
+            if self.lost == "drop":
+                return -1, float("nan")
             return super().schedule_steps(send_step, dt)
         self.matched += 1
         arrival = max(int(a), int(send_step) + 1, self.last_arrival)

@@ -674,7 +674,11 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     # a sample that never arrived gets a seeded draw of the scenario's law (uniform for
     # the CAN bus model, whose delays depend on the traffic the emulated run had)
     law = sc.delay if sc.delay in DISTRIBUTIONS else "uniform"
-    net = ReplayDelay(arrivals, tau_m, tau_M, seed=sc.seed, distribution=law)
+    # a released sample that never reached the controller (lost on the bus, refused by the
+    # gate, or after the run's end) is not delivered in the replay either
+    net = ReplayDelay(arrivals, tau_m, tau_M, seed=sc.seed, distribution=law, lost="drop")
+    # the actuator's supervision: its safe-state entries and exits, at their steps
+    safe = {round(t / sc.step_s): what for t, what in act.get("events", [])}
     trig = ReplayTrigger(ctrl.trigger.eps, ctrl.trigger.Omega, released)
     meter = RhoMeter(ctrl.rho_bounds[1])
 
@@ -683,7 +687,16 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
         return np.array([float(d["BodyAccel"]), float(d["SuspDefl"])])
 
     rt = make_runtime(ctrl, sc.step_s, act.get("law", "numpy"))
-    r = simulate(sc, ctrl, runtime=rt, delay=net, trigger=trig, measure=meter.update, carry=carry)
+    r = simulate(
+        sc,
+        ctrl,
+        runtime=rt,
+        delay=net,
+        trigger=trig,
+        measure=meter.update,
+        carry=carry,
+        safe=safe,
+    )
     return {
         "rms_accel_mps2": rms(r.accel),
         "transmitted": r.transmitted,

@@ -56,7 +56,7 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     sps = round(h / dt)
     dist = sc.delay if sc.delay in DISTRIBUTIONS else "uniform"
     seeds = corner_seeds(sc.seed)
-    rts, nets, trigs, meters = [], [], [], []
+    rts, nets, trigs, meters, safes = [], [], [], [], []
     for j, c in enumerate(CORNERS):
         pa, pj = out / f"actuator-{c}.npz", out / f"actuator-{c}.json"
         sensors = sorted(out.glob(f"sensor-{c}-*.json"))
@@ -67,10 +67,13 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
         released: set[int] = set()
         for f in sensors:
             released.update(int(q) for q in json.loads(f.read_text()).get("released_seq", []))
-        law = json.loads(pj.read_text()).get("law", "numpy") if pj.exists() else "numpy"
-        rts.append(make_runtime(ctrl, dt, law))
+        aj = json.loads(pj.read_text()) if pj.exists() else {}
+        rts.append(make_runtime(ctrl, dt, aj.get("law", "numpy")))
+        safes.append({round(t / dt): what for t, what in aj.get("events", [])})
         arrivals = {int(r[0]) * sps: int(r[1]) for r in acc_rows}
-        nets.append(ReplayDelay(arrivals, tau_m, tau_M, seed=seeds[j], distribution=dist))
+        nets.append(
+            ReplayDelay(arrivals, tau_m, tau_M, seed=seeds[j], distribution=dist, lost="drop")
+        )
         trigs.append(ReplayTrigger(ctrl.trigger.eps, ctrl.trigger.Omega, released))
         meters.append(RhoMeter(ctrl.rho_bounds[1]))
 
@@ -88,9 +91,15 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(n):
             for j in range(4):
+                ev = safes[j].get(k)
+                if ev == "enter_safe":
+                    rts[j].enter_safe()
+                elif ev == "exit_safe":
+                    rts[j].exit_safe()
                 while pending[j] and pending[j][0][0] <= k:
                     _, i, y = pending[j].popleft()
-                    rts[j].on_sample(i, y)
+                    if not rts[j].safe:
+                        rts[j].on_sample(i, y)
                 prev = (float(u[k - 1, j]), float(uf[k - 1, j])) if k else (0.0, 0.0)
                 u[k, j] = rts[j].step(meters[j].update(*prev))
             uf[k] = act.apply(u[k], rho[k])
@@ -104,7 +113,8 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
                     y = np.array([cacc[k, j], d[j]])
                     if trigs[j].check(y):
                         arr, _ = nets[j].schedule_steps(k, dt)
-                        pending[j].append((arr, i, carry(i, y, c)))
+                        if arr >= 0:  # -1: it never reached the corner's controller
+                            pending[j].append((arr, i, carry(i, y, c)))
             rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
             s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
     heave, pitch, roll = acc.T

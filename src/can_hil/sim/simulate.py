@@ -113,6 +113,7 @@ def simulate(
     trigger: EventTrigger | None = None,
     measure: Callable[[float, float], float] | None = None,
     carry: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    safe: dict[int, str] | None = None,
 ) -> SimResult:
     """Run scenario `sc` with controller `ctrl` (None = passive, u = 0).
 
@@ -124,13 +125,16 @@ def simulate(
     re-runs the release decisions an emulated run made.
     measure (with runtime): the rho the controller steps with, from the previous step's
     (applied force N, delivered force N) as an ECU measures it (default: the true rho);
-    carry (with runtime): sample i's y as the packet carries it (default: exact).
+    carry (with runtime): sample i's y as the packet carries it (default: exact);
+    safe (with runtime): step -> "enter_safe" | "exit_safe", the supervision's decisions
+    a run recorded (a packet delivered in the safe state is dropped); a delay's arrival
+    step -1 (ReplayDelay lost="drop") is a packet that never arrives.
     """
     with np.errstate(over="ignore", invalid="ignore"):
         if runtime is not None:
             if ctrl is None:
                 raise InputError("a controller runtime needs its controller")
-            return _simulate_stepwise(sc, ctrl, runtime, delay, trigger, measure, carry)
+            return _simulate_stepwise(sc, ctrl, runtime, delay, trigger, measure, carry, safe)
         return _simulate_batched(sc, ctrl, dt, delay, trigger)
 
 
@@ -264,6 +268,7 @@ def _simulate_stepwise(
     trigger: EventTrigger | None = None,
     measure: Callable[[float, float], float] | None = None,
     carry: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    safe: dict[int, str] | None = None,
 ) -> SimResult:
     """The closed loop one step at a time with the controller runtime `rt`.
 
@@ -291,9 +296,15 @@ def _simulate_stepwise(
     rt.reset()
     u_prev = uf = 0.0
     for k in range(n):
+        ev = None if safe is None else safe.get(k)
+        if ev == "enter_safe":
+            rt.enter_safe()
+        elif ev == "exit_safe":
+            rt.exit_safe()
         while pending and pending[0][0] <= k:
             _, i, y = pending.popleft()
-            rt.on_sample(i, y)
+            if not rt.safe:
+                rt.on_sample(i, y)
         u[k] = rt.step(float(rho[k]) if measure is None else measure(u_prev, float(uf)))
         uf = rho[k] * u[k]
         u_prev = float(u[k])
@@ -303,8 +314,9 @@ def _simulate_stepwise(
             sampled += 1
             if trig.check(y):
                 arr, tau = delay.schedule_steps(k, dt)
-                pending.append((arr, i, y if carry is None else carry(i, y)))
-                log.append((i, i * h, arr * dt, tau))
+                if arr >= 0:
+                    pending.append((arr, i, y if carry is None else carry(i, y)))
+                log.append((i, i * h, arr * dt if arr >= 0 else float("nan"), tau))
         x[k + 1] = plant.Phi @ x[k] + plant.Gu * uf + road_term[k]
         if k % BLOCK == BLOCK - 1 or k == n - 1:
             k0 = k - k % BLOCK
