@@ -3,6 +3,8 @@
 One bump run on the model (delays from the model, inside the analysed bound), one run
 with a flood of top-priority frames (the data path starves on the modeled bus: samples
 aborted, the actuator in its safe state with zero force, then back), one refusal.
+The runs are in virtual time (`--clock virtual`): no host stall moves a sample off
+the model, and each run equals the offline replay of its own network events.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import pytest
 
 from can_hil.can import buslog
-from can_hil.emulator import delivery, stallmon
+from can_hil.emulator import delivery
 
 pytestmark = [
     pytest.mark.netns,
@@ -27,9 +29,10 @@ pytestmark = [
 # force the namespace path even on a host that has vcan0 (as tests/test_emulator.py)
 ENV = {**os.environ, "CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "239.74.163.2"}
 TAU_M, TAU_M_MAX, H = 0.010, 0.050, 0.020
+VIRTUAL = ("--clock", "virtual")
 
 
-def run_cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+def run_cli(*args: str, timeout: float = 400) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "can_hil.cli", *args],
         env=ENV,
@@ -56,21 +59,21 @@ def _rows(out):
 def test_bump_on_the_bus_model_delivers_within_the_analysed_bound(tmp_path):
     sc = _scenario(tmp_path, "[road]\ntype = 'bump'\nspeed_kmh = 30.0", 10.0)
     out = tmp_path / "run"
-    p = run_cli("run", "--scenario", str(sc), "--out", str(out), "--quiet", "--json")
+    p = run_cli("run", "--scenario", str(sc), "--out", str(out), "--quiet", "--json", *VIRTUAL)
     assert p.returncode == 0, p.stderr
     sh = json.loads((out / "shaper.json").read_text())
     law = sh["delay_law"]
     assert law["law"] == "canbus" and sh["dropped"].get("tx_timeout", 0) == 0
-    # a sample the host stalled in the sensor past tau_M is dropped, never delivered late
+    # in virtual time no host stalls a sample past tau_M (it would be dropped, not late)
     stale = sh["dropped"].get("stale_on_arrival", 0)
-    assert stale <= 2, sh["dropped"]
+    assert stale == 0, sh["dropped"]
     a = law["analysis"]
     assert a["worst_delay_s"] <= TAU_M_MAX
     # every frame seen on the real bus went onto the model, besides the background
     assert law["modeled_frames"]["background"] > 1000 and law["modeled_frames"]["0x0A0"] > 400
     assert law["modeled_bus_load"] == pytest.approx(0.4, abs=0.05)
     late = set(law["queued_late_seqs"])  # the host stalled the sensor: outside the model
-    assert len(late) <= 3, late
+    assert late == set(), late
     modeled = np.array(
         [float(r["requested_delay_s"]) for r in _rows(out) if int(r["seq"]) not in late]
     )
@@ -78,9 +81,16 @@ def test_bump_on_the_bus_model_delivers_within_the_analysed_bound(tmp_path):
     assert np.all(modeled >= a["best_delay_s"] - 1e-9)
     assert np.all(modeled <= a["worst_delay_s"] + 1e-9)
     log = buslog.read(out / "bus.log")
-    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX, stallmon.load(out))
-    assert c["lost"] == stale and c["in_order"] and c["delays_below_min"] == 0
-    assert c["delays_out_of_bounds_unexplained"] == 0, c
+    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX)
+    assert c["lost"] == 0 and c["in_order"] and c["delays_out_of_bounds"] == 0, c
+    _equals_its_replay(out, json.loads(p.stdout))
+
+
+def _equals_its_replay(out, s: dict) -> None:
+    rig = np.load(out / "rig.npz")
+    rms = float(np.sqrt(np.mean(rig["accel"] ** 2)))
+    assert s["clock"] == "virtual" and s["replay"] is not None
+    assert rms == pytest.approx(s["replay"]["rms_accel_mps2"], rel=1e-9, abs=0.0), s["replay"]
 
 
 def test_a_flood_starves_the_data_path_safe_state_then_recovery(tmp_path):
@@ -88,7 +98,18 @@ def test_a_flood_starves_the_data_path_safe_state_then_recovery(tmp_path):
     road = "[road]\ntype = 'iso8608'\nroad_class = 'C'\nspeed_kmh = 60.0"
     sc = _scenario(tmp_path, road, 8.0)
     out = tmp_path / "run"
-    p = run_cli("run", "--scenario", str(sc), "--inject", "flood@2:4", "--out", str(out), "--quiet")
+    p = run_cli(
+        "run",
+        "--scenario",
+        str(sc),
+        "--inject",
+        "flood@2:4",
+        "--out",
+        str(out),
+        "--quiet",
+        "--json",
+        *VIRTUAL,
+    )
     assert p.returncode == 0, p.stderr
     sh = json.loads((out / "shaper.json").read_text())
     assert sh["delay_law"]["modeled_frames"]["0x000"] > 1000  # the flood, on the model
@@ -109,10 +130,12 @@ def test_a_flood_starves_the_data_path_safe_state_then_recovery(tmp_path):
     assert np.all(mode[k_back + 5 :] == 0) and np.any(u[k_back + 5 :] != 0.0)
     # what was delivered stayed within the bounds (late ones were aborted instead)
     log = buslog.read(out / "bus.log")
-    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX, stallmon.load(out))
-    assert c["lost"] == sh["dropped"]["tx_timeout"] + sh["dropped"].get("stale_on_arrival", 0)
+    c = delivery.delivery_check(log, H, TAU_M, TAU_M_MAX)
+    assert c["lost"] == sh["dropped"]["tx_timeout"] and "stale_on_arrival" not in sh["dropped"]
     assert c["in_order"]
-    assert c["delays_out_of_bounds_unexplained"] == 0, c
+    assert c["delays_out_of_bounds"] == 0, c
+    # the safe state, the aborted samples and the recovery, replayed offline: the same
+    _equals_its_replay(out, json.loads(p.stdout))
 
 
 def test_a_run_whose_worst_case_exceeds_tau_M_is_refused_before_it_starts(tmp_path):

@@ -1,8 +1,9 @@
 """The emulated full car on the CAN bus model: four corners' samples arbitrating on one bus.
 
 `can-hil run` on scenarios/vehicle-bump-canbus.toml (the full-car bump, 500 kbit/s
-with 40 % background, paper controller) in real time on udp_multicast inside a
-private namespace (9 processes): the shaper queues each corner's SensorSample<c> on
+with 40 % background, paper controller) in virtual time (`--clock virtual`: no host
+stall moves a sample off the model) on udp_multicast inside a private namespace
+(8 processes): the shaper queues each corner's SensorSample<c> on
 the model at its own ID beside every frame it sees and the background, and delivers
 it when the model ends its transmission.  Checked from the run folder; the offline
 figures are recomputed here.  Plus a refusal before anything starts.
@@ -45,6 +46,7 @@ def _rows(out: Path) -> list[dict]:
 def car_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("fullcar-canbus")
     cmd = ["run", "--scenario", SCENARIO, "--controller", "paper", "--out", str(out), "--json"]
+    cmd += ["--clock", "virtual"]
     proc = subprocess.Popen(
         [sys.executable, "-m", "can_hil.cli", *cmd],
         env=ENV,
@@ -52,7 +54,7 @@ def car_run(tmp_path_factory):
         stderr=subprocess.PIPE,
         text=True,
     )
-    stdout, stderr = proc.communicate(timeout=180)
+    stdout, stderr = proc.communicate(timeout=900)  # the 7-DOF rig, lock-step, busy host
     assert proc.returncode == 0, stderr
     return out, json.loads(stdout), stderr, proc.pid
 
@@ -63,7 +65,7 @@ def test_the_analysis_is_reported_per_corner_before_the_run(car_run):
     assert [ln.split("CAN bus model: ")[1].split(" ")[0] for ln in lines] == [
         f"SensorSample{c}" for c in fr.CORNERS
     ]
-    assert err.index("CAN bus model:") < err.index("9 processes ready")
+    assert err.index("CAN bus model:") < err.index("8 processes ready")
     an = s["shaper"]["delay_law"]["analyses"]
     w = [an[f"SensorSample{c}"]["worst_delay_s"] for c in fr.CORNERS]
     assert w == sorted(w) and w[-1] <= TAU_M_MAX - 0.001  # the shaper's 1 ms guard
@@ -74,9 +76,9 @@ def test_every_corner_delivered_in_bounds_on_the_model(car_run):
     sh = json.loads((out / "shaper.json").read_text())
     law = sh["delay_law"]
     assert law["law"] == "canbus" and sh["dropped"].get("tx_timeout", 0) == 0
-    # a sample the host stalled in its sensor past tau_M is dropped, never delivered late
+    # in virtual time no host stalls a sample past tau_M (it would be dropped, not late)
     stale = sh["dropped"].get("stale_on_arrival", 0)
-    assert stale <= 2, sh["dropped"]
+    assert stale == 0, sh["dropped"]
     # every frame seen on the real bus went onto the model: the corners' heartbeats and
     # actuator status at their own IDs, beside the background
     mf = law["modeled_frames"]
@@ -87,17 +89,16 @@ def test_every_corner_delivered_in_bounds_on_the_model(car_run):
     assert "0x080" not in mf and "0x0A0" not in mf  # no quarter-car data path
     assert law["modeled_bus_load"] == pytest.approx(0.46, abs=0.05)
     log = buslog.read(out / "bus.log")
-    stalls = stallmon.load(out)
+    assert stallmon.load(out) is None
     rows = _rows(out)
     late_by_corner = law["queued_late_seqs_by_corner"]
-    assert sum(len(v) for v in late_by_corner.values()) <= 12, late_by_corner
+    assert sum(len(v) for v in late_by_corner.values()) == 0, late_by_corner
     lost = 0
     for j, c in enumerate(fr.CORNERS):
-        ch = delivery.delivery_check(log.corner(c), H, TAU_M, TAU_M_MAX, stalls)
+        ch = delivery.delivery_check(log.corner(c), H, TAU_M, TAU_M_MAX)
         assert ch["released_frames"] > 5, (c, ch)
         assert ch["duplicated"] == 0 and ch["foreign"] == 0 and ch["in_order"], (c, ch)
-        assert ch["delays_below_min"] == 0, (c, ch)
-        assert ch["delays_out_of_bounds_unexplained"] == 0, (c, ch)
+        assert ch["delays_out_of_bounds"] == 0, (c, ch)
         lost += ch["lost"]
         assert s["bus_checks"][c] == ch
         # the model's delays (the host did not stall the sensor) inside the analysed bound
@@ -145,6 +146,8 @@ def test_heave_and_pitch_match_the_offline_full_car_on_the_model(car_run):
         emu, ref = rms(rig["acc"][:, j]), rms(off.acc[:, j])
         assert abs(emu / ref - 1) < 0.05, (key, emu, ref)
         assert s["rms_vs_offline_percent"][key] == pytest.approx(100 * (emu / ref - 1))
+        # and its own replay, to rounding: virtual time leaves no timing difference
+        assert abs(s["rms_vs_replay_percent"][key]) < 1e-7, s["rms_vs_replay_percent"]
     assert s["offline"]["network"]["corners"]["RR"]["delays_out_of_bounds"] == 0
 
 

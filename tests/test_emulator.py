@@ -210,8 +210,9 @@ def test_virtual_time_refuses_what_it_cannot_run(tmp_path):
         extra = ("--secoc", "--secoc-test-key") if spec.startswith("attacks") else ()
         p = run_cli(*BUMP, "--out", str(tmp_path), *extra, "--inject", spec, timeout=60)
         assert p.returncode == 2, p.stderr
-        lines = p.stderr.strip().splitlines()
-        assert len(lines) == 1 and "not in virtual time" in lines[0], p.stderr
+        errors = [ln for ln in p.stderr.splitlines() if "error" in ln]
+        assert len(errors) == 1 and "not in virtual time" in errors[0], p.stderr
+        assert "Traceback" not in p.stderr
     assert not (tmp_path / "logs").exists()  # refused before anything started
 
 

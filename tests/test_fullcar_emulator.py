@@ -1,10 +1,13 @@
 """The emulated full car: four corners on one bus, against the offline full-car simulator.
 
 `can-hil run` on scenarios/vehicle-bump-both.toml (10 s, paper controller, chen-guo
-car, the paper's fault at every corner) in real time on udp_multicast inside a
-private namespace: the rig on the 7-DOF plant, a sensor ECU per corner, one actuator
-ECU running the four loops, the shaper, the bench and the stall monitor (9
-processes).  Checked from what a user gets: the candump log, rig.npz, the JSON files.
+car, the paper's fault at every corner) in virtual time (`--clock virtual`: the
+same processes on the same bus, time in lock-step, so the results do not depend
+on the host's load) on udp_multicast inside a private namespace: the rig on the
+7-DOF plant, a sensor ECU per corner, one actuator ECU running the four loops, the
+shaper and the bench (8 processes; the stall monitor is for real time only).
+Checked from what a user gets: the candump log, rig.npz, the JSON files; and
+against the offline replay of the run's own network events, to rounding.
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = str(ROOT / "scenarios/vehicle-bump-both.toml")
 ENV = {**os.environ, "CAN_INTERFACE": "udp_multicast", "CAN_CHANNEL": "239.74.163.3"}
 TAU_M, TAU_M_MAX, H = 0.010, 0.050, 0.020
+VIRTUAL = ["--clock", "virtual"]
+RUN_TIMEOUT_S = 900  # the 7-DOF rig in Python, lock-step, on a busy 2-CPU machine
 
 
 def run_cli(
@@ -72,6 +77,7 @@ def late_ones_reached_the_shaper_late(out: Path, log, c: str) -> int:
 def car_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("fullcar")
     cmd = ["run", "--scenario", SCENARIO, "--controller", "paper", "--out", str(out), "--json"]
+    cmd += VIRTUAL
     proc = subprocess.Popen(
         [sys.executable, "-m", "can_hil.cli", *cmd],
         env=ENV,
@@ -79,7 +85,7 @@ def car_run(tmp_path_factory):
         stderr=subprocess.PIPE,
         text=True,
     )
-    stdout, stderr = proc.communicate(timeout=180)
+    stdout, stderr = proc.communicate(timeout=RUN_TIMEOUT_S)
     p = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
     assert p.returncode == 0, p.stderr
     return out, json.loads(p.stdout), p, proc.pid
@@ -87,22 +93,22 @@ def car_run(tmp_path_factory):
 
 def test_every_corner_delivered_once_in_order_in_bounds(car_run):
     out, s, p, _ = car_run
-    assert "9 processes ready" in p.stderr  # 4 sensors, actuator, rig, shaper, bench, stallmon
+    assert "8 processes ready" in p.stderr  # 4 sensors, actuator, rig, shaper, bench
+    assert s["clock"] == "virtual"
     log = buslog.read(out / "bus.log")  # the candump log alone
-    stalls = stallmon.load(out)
+    assert stallmon.load(out) is None  # no host stalls to witness in virtual time
     assert log.errors == {}
     for c in fr.CORNERS:
         cl = log.corner(c)
-        ch = delivery.delivery_check(cl, H, TAU_M, TAU_M_MAX, stalls)
+        ch = delivery.delivery_check(cl, H, TAU_M, TAU_M_MAX)
         assert ch["released_frames"] > 5, (c, ch)  # every corner's trigger released samples
         assert ch["lost"] == 0 and ch["duplicated"] == 0 and ch["foreign"] == 0, (c, ch)
         assert ch["in_order"] and ch["same_sequence"], (c, ch)
-        assert ch["delays_below_min"] == 0 and TAU_M <= ch["delay_min_s"], (c, ch)
-        # nine processes at 1 kHz on 2 busy CPUs: now and then a sensor ECU is starved and
-        # sends a sample after its due time; never the shaper's doing, and rare
-        n_late = late_ones_reached_the_shaper_late(out, log, c)
-        assert ch["delays_out_of_bounds_unexplained"] <= n_late, (c, ch)
-        assert n_late <= 0.03 * ch["genuine_delivered"], (c, ch)
+        # in virtual time no sensor ECU is starved: every delay within the bounds
+        assert ch["delays_out_of_bounds"] == 0 and TAU_M <= ch["delay_min_s"], (c, ch)
+        assert (
+            ch["delay_max_s"] <= TAU_M_MAX and late_ones_reached_the_shaper_late(out, log, c) == 0
+        )
         assert s["bus_checks"][c] == ch
         assert s["samples_due_not_reached"][c] == [], c
         a = json.loads((out / f"actuator-{c}.json").read_text())
@@ -150,6 +156,15 @@ def test_heave_and_pitch_match_the_offline_full_car(car_run):
         assert s["rms_vs_offline_percent"][key] == pytest.approx(100 * (emu / ref - 1))
         assert emu < rms(pas.acc[:, j])  # still better than passive
     assert s["heave_rms_mps2"] == pytest.approx(rms(rig["acc"][:, 0]))
+    # the offline replay of the run's own network events (recomputed here): what is left
+    # of the difference is the emulator's timing, and in virtual time there is none
+    from can_hil.emulator.vehicle_replay import replay_vehicle
+
+    rp = replay_vehicle(sc, controller.load("paper"), out)
+    assert rp is not None and rp == s["replay"]
+    for j, key in enumerate(("heave_rms_mps2", "pitch_rms_radps2", "roll_rms_radps2")):
+        assert rms(rig["acc"][:, j]) == pytest.approx(rp[key], rel=1e-9, abs=0.0), key
+    assert all(v == 0 for v in rp["trigger_disagreements"].values()), rp
     # the rig applied each corner's own commands (values its loop computed, exactly: the
     # rig I/O carries float64), or zero (a stale command, the power stage's watchdog);
     # another corner's commands almost never match (checked against the next corner's)
@@ -196,9 +211,10 @@ def test_bad_corner_refused_with_one_line(tmp_path):
 
 
 def test_one_actuator_ecu_per_corner(tmp_path):
-    """--actuator-ecus per-corner: four actuator processes, one loop each (12 in all);
-    a shorter run (4 s, the bump and the rear axle's) against the offline car.  Its
-    timing is worse than one four-loop process (docs/vehicle.md), which is the default."""
+    """--actuator-ecus per-corner: four actuator processes, one loop each (11 in all);
+    a shorter run (4 s, the bump and the rear axle's) against the offline car and its
+    own replay.  In real time its timing is worse than one four-loop process
+    (docs/vehicle.md), which is the default; here in virtual time."""
     p = run_cli(
         "run",
         "--scenario",
@@ -212,13 +228,11 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         "--out",
         str(tmp_path),
         "--json",
-        # 12 processes on this 2-CPU machine: the shaper's wake-up lateness once exceeded
-        # the default 1 ms guard (a delivery at 50.57 ms, no host stall to explain it);
-        # its guard is for that jitter, so this load gets the vcan guest's 3 ms
-        env={"CAN_HIL_SHAPER_GUARD_S": "0.003"},
+        *VIRTUAL,
+        timeout=RUN_TIMEOUT_S,
     )
     assert p.returncode == 0, p.stderr
-    assert "12 processes ready" in p.stderr
+    assert "11 processes ready" in p.stderr
     s = json.loads(p.stdout)
     log = buslog.read(tmp_path / "bus.log")
     for c in fr.CORNERS:
@@ -227,11 +241,9 @@ def test_one_actuator_ecu_per_corner(tmp_path):
         assert a["loops_in_process"] == 1 and a["corner"] == c and a["rejected"] == {}
         ch = s["bus_checks"][c]
         assert ch["lost"] == 0 and ch["duplicated"] == 0 and ch["in_order"], (c, ch)
-        # a starved sensor ECU's late sample is the only late delivery allowed, and rare
-        assert ch["delays_below_min"] == 0, (c, ch)
-        n_late = late_ones_reached_the_shaper_late(tmp_path, log, c)
-        assert ch["delays_out_of_bounds_unexplained"] <= n_late, (c, ch)
-        assert n_late <= 0.03 * ch["genuine_delivered"], (c, ch)
+        assert ch["delays_out_of_bounds"] == 0, (c, ch)
+        assert late_ones_reached_the_shaper_late(tmp_path, log, c) == 0
         assert s["released_by_own_sensor"][c] is True
     for key in ("heave", "pitch"):
         assert abs(s["rms_vs_offline_percent"][key]) < 5.0, s["rms_vs_offline_percent"]
+        assert abs(s["rms_vs_replay_percent"][key]) < 1e-7, s["rms_vs_replay_percent"]
