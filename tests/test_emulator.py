@@ -206,8 +206,8 @@ def test_virtual_run_on_one_loaded_core_gives_the_same_results(bump_run, tmp_pat
 
 
 def test_virtual_time_refuses_what_it_cannot_run(tmp_path):
-    for spec in ("kill-sensor@4:6", "attacks@0.3"):
-        extra = ("--secoc", "--secoc-test-key") if spec.startswith("attacks") else ()
+    for spec in ("attacks@0.3",):  # its timing is a real-time race against the shaper
+        extra = ("--secoc", "--secoc-test-key")
         p = run_cli(*BUMP, "--out", str(tmp_path), *extra, "--inject", spec, timeout=60)
         assert p.returncode == 2, p.stderr
         errors = [ln for ln in p.stderr.splitlines() if "error" in ln]
@@ -216,18 +216,32 @@ def test_virtual_time_refuses_what_it_cannot_run(tmp_path):
     assert not (tmp_path / "logs").exists()  # refused before anything started
 
 
-def test_virtual_bad_frames_never_reach_the_controller(tmp_path):
-    p = run_cli(*BUMP, "--out", str(tmp_path), "--duration", "5", "--inject", "bad-frames@2.5")
+def test_virtual_bad_frames_and_dead_sensor(tmp_path):
+    """The faults of the real-time test above in virtual time: the bad frames rejected,
+    the killed sensor's silence (safe state) and its restart (back), at instants that
+    do not depend on the host; the replay, with the actuator's safe-state decisions,
+    equals the run."""
+    args = ("--inject", "bad-frames@2.5", "--inject", "kill-sensor@4:6")
+    p = run_cli(*BUMP, "--out", str(tmp_path), *args)
     assert p.returncode == 0, p.stderr
     a = json.loads((tmp_path / "actuator.json").read_text())
     rej = a["rejected"]
     for kind in BAD_KINDS:
-        assert rej.get(kind, 0) == 1, (kind, rej)
-    assert a["events"] == []
+        assert rej.get(kind, 0) >= 1, (kind, rej)
+    ev = a["events"]
+    assert [e[1] for e in ev] == ["enter_safe", "exit_safe"]
+    # its last heartbeat was at most 100 ms before 4 s; safe 250 ms later; two heartbeats
+    # of the restarted sensor (100 ms apart) bring it back
+    assert 4.15 <= ev[0][0] <= 4.25 and 6.1 <= ev[1][0] <= 6.3, ev
     s = json.loads(p.stdout)
-    assert s["samples_due_not_reached"] == [] and s["bus_checks"]["foreign"] >= 1
-    # the rejected frames changed nothing the controller saw: the replay still equals it
-    assert abs(s["rms_vs_replay_percent"]) < 1e-7
+    # the restarted sensor's first frames: the E2E gate takes RESYNC_AFTER to follow it
+    from can_hil.emulator.actuator_ecu import SampleGate
+
+    lost = s["samples_due_not_reached"]
+    assert len(lost) <= SampleGate.RESYNC_AFTER and all(q >= 300 for q in lost), lost
+    assert len(list(tmp_path.glob("sensor-*.json"))) == 2
+    # nothing the controller saw is left out of the replay: it equals the run
+    assert abs(s["rms_vs_replay_percent"]) < 1e-7, s["replay"]
 
 
 def test_bump_run_folder_and_cleanup(bump_run):

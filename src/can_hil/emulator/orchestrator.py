@@ -338,7 +338,8 @@ def run_emulation(
             + ("virtual time (lock-step)" if virtual else "real time")
         )
         if vm is not None:  # the clock master runs the nodes to their end
-            _run_virtual(vm, sc, say if progress else None)
+            faults = _faults(vm, procs, start, say, kill_at, restart_at)
+            _run_virtual(vm, sc, say if progress else None, faults)
         else:
             procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
             procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
@@ -428,17 +429,51 @@ def _check_clock(clock: str, inject: list[str] | None) -> bool:
     if clock != "virtual":
         return False
     for s in inject or []:
-        if s.startswith(("attacks@", "kill-sensor@")):
+        if s.startswith("attacks@"):  # its timing is the real-time race against the shaper
             raise InputError(
-                f"--inject {s}: not in virtual time (--clock virtual runs bad-frames@T and "
-                "flood@T1:T2; use the real-time clock for this fault)"
+                f"--inject {s}: not in virtual time (--clock virtual runs bad-frames@T, "
+                "kill-sensor@T1[:T2] and flood@T1:T2; use the real-time clock for attacks)"
             )
     return True
 
 
-def _run_virtual(vm: VirtualMaster, sc: Scenario, say: Any) -> None:
+def _faults(
+    vm: VirtualMaster,
+    procs: dict[str, Proc],
+    start: Any,
+    say: Any,
+    kill_at: float | None,
+    restart_at: float | None,
+) -> list[tuple[float, Any]]:
+    """kill-sensor@T1[:T2] in virtual time: (scene time s, action) for the clock master,
+    done between turns (every node waits), so the kill and the restart land at the same
+    instant on any host; the restarted sensor joins before time moves on."""
+    acts: list[tuple[float, Any]] = []
+
+    def kill() -> None:
+        pr = procs["sensor"]
+        pr.expected_exit = True
+        vm.remove("sensor")
+        pr.popen.kill()
+        say(f"can-hil run: injected fault: killed the sensor ECU at {kill_at:.2f} s (virtual)")
+
+    def restart() -> None:
+        start("sensor").restarted = True
+        say(f"can-hil run: restarted the sensor ECU at {restart_at:.2f} s (virtual)")
+
+    if kill_at is not None:
+        acts.append((kill_at, kill))
+        if restart_at is not None:
+            acts.append((restart_at, restart))
+    return acts
+
+
+def _run_virtual(
+    vm: VirtualMaster, sc: Scenario, say: Any, faults: list[tuple[float, Any]] | None = None
+) -> None:
     """Run the nodes in lock-step virtual time: the bench starts the run at the first
-    instant and stops it when the rig has done its last step."""
+    instant and stops it when the rig has done its last step; faults: (scene time s,
+    action) done when virtual time reaches it."""
     from can_hil.can.frames import LEAD_S
 
     vm.post("bench", "start", START_NS)
@@ -453,8 +488,9 @@ def _run_virtual(vm: VirtualMaster, sc: Scenario, say: Any) -> None:
             say(f"  scene time {float(s):5.1f} / {sc.duration_s:.1f} s (virtual)")
 
     w0 = time.monotonic()
+    acts = [(t0 + round(t * 1e9), act) for t, act in faults or []]
     try:
-        vm.run(progress=progress)
+        vm.run(acts, progress=progress)
     except VirtualClockError as exc:
         raise RunFailed(str(exc)) from None
     vm.wall_s = time.monotonic() - w0
@@ -668,6 +704,9 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     released: set[int] = set()
     for f in sensors:
         released.update(int(q) for q in json.loads(f.read_text()).get("released_seq", []))
+    # a killed sensor ECU's record may end before its last releases: what reached the
+    # actuator was released
+    released.update(int(q) for q in acc[:, 0])
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     sps = round(h / sc.step_s)
     arrivals = {int(row[0]) * sps: int(row[1]) for row in acc}

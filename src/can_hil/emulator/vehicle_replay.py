@@ -67,6 +67,7 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
         released: set[int] = set()
         for f in sensors:
             released.update(int(q) for q in json.loads(f.read_text()).get("released_seq", []))
+        released.update(int(r[0]) for r in acc_rows)  # reached the actuator: released
         aj = json.loads(pj.read_text()) if pj.exists() else {}
         rts.append(make_runtime(ctrl, dt, aj.get("law", "numpy")))
         safes.append({round(t / dt): what for t, what in aj.get("events", [])})
