@@ -36,6 +36,13 @@ not tell from the bus alone whether a frame sent at the same instant is still
 in flight.  The side channel carries only counts and instants; the bus carries
 exactly the frames a real-time run carries.
 
+Why one node at a time and not every node due at an instant at once: the nodes of
+one instant rarely coincide (the actuator steps at k dt, the rig at (k + 1/2) dt,
+the sensors at i h + dt / 2), and a fixed order makes the order of their frames,
+hence every receiver's processing order, the same on every run.  The master is a
+loop in the orchestrator's own process (it blocks on one node at a time, so a thread
+would buy nothing).  The stall monitor, a witness of real-time stalls, does not run.
+
 A node that waits for the master longer than NODE_TIMEOUT_S of real time, or
 for a frame the count says is on the bus longer than DRAIN_TIMEOUT_S, stops
 with a clear error; so does the master when a node stays silent (a hang) or
