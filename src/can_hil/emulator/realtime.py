@@ -79,8 +79,9 @@ class RealClock:
     def sleep(self, seconds: float) -> None:
         time.sleep(seconds)
 
-    def bus(self, bus: Any) -> Any:
-        """The bus a node uses: the bus itself in real time."""
+    def bus(self, bus: Any, own: bool = False, frame_wake: bool = True) -> Any:
+        """The bus a node uses: the bus itself in real time (own, frame_wake: for the
+        virtual clock, emulator/vclock.py VirtualClock.bus)."""
         return bus
 
     def rx(self, msg: Any) -> float:
