@@ -462,15 +462,17 @@ def test_emulated_bump_with_c_step_replays_on_python_model(tmp_path, paper, real
     out = tmp_path / "run"
     p = subprocess.run(
         [sys.executable, "-m", "can_hil.cli", "run", "--scenario", "bump", "--controller"]
-        + ["paper", "--out", str(out), "--law", "c", "--quiet", "--json"],
+        + ["paper", "--out", str(out), "--law", "c", "--quiet", "--json", "--clock", "virtual"],
         env=env,
         capture_output=True,
         text=True,
-        timeout=180,
+        timeout=300,
     )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["actuator"]["law"] == "c" and summary["actuator"]["missing_history"] == 0
+    # in virtual time the offline replay with the C step (the run's law) equals the run
+    assert abs(summary["rms_vs_replay_percent"]) < 1e-7, summary["replay"]
     act = np.load(out / "actuator.npz")
     u_log, rho, mode = act["u"], act["rho_meas"], act["mode"]
     at = {int(k): int(s) for s, k, _ in act["accepted"]}

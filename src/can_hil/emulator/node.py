@@ -9,6 +9,7 @@ started by hand therefore needs no shared clock other than the bus itself.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -106,5 +107,9 @@ def wait_for_start(
 
 
 def write_json(path: Path, obj: dict[str, Any]) -> None:
+    """Write atomically (a temporary file renamed): a node killed mid-write (a fault
+    injection) leaves its previous record, never a truncated one."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)
