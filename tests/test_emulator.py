@@ -531,3 +531,18 @@ def test_secoc_needs_a_key(tmp_path):
     )
     assert p.returncode == 2 and "no SecOC key" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_virtual_secoc_bump_equals_the_unauthenticated_run(tmp_path, bump_run):
+    """Authentication changes the frames (CAN FD, a MAC), not the values the controller
+    gets: in virtual time the authenticated bump has the unauthenticated run's numbers."""
+    out, s, _ = bump_run
+    p = run_cli(*BUMP, "--out", str(tmp_path), "--secoc", "--secoc-test-key", timeout=300)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    assert d["secoc"]["rejected"] == {} and d["secoc"]["accepted"] > 0
+    for k in ("rms_accel_mps2", "peak_accel_mps2", "transmitted", "max_actuator_force_n"):
+        assert d[k] == s[k], k
+    assert np.array_equal(np.load(tmp_path / "rig.npz")["x"], np.load(out / "rig.npz")["x"])
+    fd = [m for m in can.CanutilsLogReader(str(tmp_path / "bus.log")) if m.is_fd]
+    assert {m.arbitration_id for m in fd} >= {0x080, 0x081, 0x090}
