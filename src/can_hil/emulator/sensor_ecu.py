@@ -73,7 +73,7 @@ def run_sensor(
             # wait for the rig's step i*sps (it runs half a step after the due time)
             deadline = due + 5 * sc.step_s
             while (p := io.read_plant()).k < i * sps and now() < deadline:
-                clk.sleep(0.0001)  # virtual time: the rig's step is at due + dt / 2
+                clk.sleep(0.0001)
             late.append(now() - due)
             if p.k != i * sps:
                 off_step += 1  # the rig was late or ahead: this is not exactly y(i h)
