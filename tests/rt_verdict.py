@@ -20,7 +20,7 @@ def check_exit(returncode: int, summary: dict[str, Any]) -> None:
     """Exit status 0 for a run that kept real time, 3 for one that did not; the summary's
     ride numbers set aside exactly when not."""
     v = summary["realtime"]
-    assert v["verdict"] in (verdict.KEPT, verdict.NOT_KEPT), v
+    assert v["verdict"] in (verdict.KEPT, verdict.NOT_KEPT, verdict.VIRTUAL), v
     assert returncode == (0 if v["kept"] else verdict.EXIT_NOT_REAL_TIME), (returncode, v)
     assert (verdict.RIDE_NOT_VALID in summary) == (not v["kept"]), list(summary)
     assert bool(v["reasons"]) == (not v["kept"]), v

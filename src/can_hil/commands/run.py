@@ -55,6 +55,7 @@ def run(a: argparse.Namespace) -> int:
             vehicle_argv=vehicle_argv(a),
             actuator_ecus=a.actuator_ecus,
             budget=budget,
+            clock=a.clock,
         )
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
@@ -145,6 +146,13 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
         "starts more than miss_ms late, none more than hard_ms, at most `unexplained` "
         "deliveries outside [tau_m, tau_M] no witnessed host stall explains (exit status 3 "
         "when outside it)",
+    )
+    p.add_argument(
+        "--clock",
+        choices=("real-time", "virtual"),
+        default="real-time",
+        help="real-time (default: every node on CLOCK_MONOTONIC) | virtual (lock-step: time "
+        "advances when every node has done its work; the same result on any host)",
     )
     vehicle_args(p)
     p.add_argument("--json", action="store_true", help="print summary.json")

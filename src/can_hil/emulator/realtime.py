@@ -2,6 +2,11 @@
 
 All processes of a run share CLOCK_MONOTONIC (one machine), so the run's
 time base is a single number t0: step k of period dt is due at t0 + k dt.
+
+Every node loop reads time through a Clock (`clock()`): RealClock is
+CLOCK_MONOTONIC as above; with `can-hil run --clock virtual` the orchestrator
+gives each node a channel to its clock master and `clock()` returns the
+lock-step virtual clock instead (emulator/vclock.py).
 """
 
 from __future__ import annotations
@@ -9,6 +14,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -134,6 +140,60 @@ def save_timing(
     )
     os.replace(tmp, p)
     return p
+class RealClock:
+    """Real time: CLOCK_MONOTONIC, sleeping with sleep_until, the bus as it is."""
+
+    virtual = False
+    name = "real-time"
+
+    def now(self) -> float:
+        return now()
+
+    def sleep_until(self, deadline: float) -> float:
+        return sleep_until(deadline)
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+    def bus(self, bus: Any, own: bool = False, frame_wake: bool = True) -> Any:
+        """The bus a node uses: the bus itself in real time (own, frame_wake: for the
+        virtual clock, emulator/vclock.py VirtualClock.bus)."""
+        return bus
+
+    def rx(self, msg: Any) -> float:
+        """A received frame's reception time on this clock (s)."""
+        from can_hil.emulator.node import rx_monotonic
+
+        return rx_monotonic(msg)
+
+    def wall_offset(self) -> float:
+        """Receive timestamp minus this clock (s): frames carry wall-clock stamps."""
+        from can_hil.emulator.node import wall_minus_monotonic
+
+        return wall_minus_monotonic()[0]
+
+    def command(self) -> str | None:
+        """A command the clock master sent with a wake-up (virtual time only)."""
+        return None
+
+
+REAL = RealClock()
+_CLOCK: Any = None
+
+
+def clock(role: str = "") -> Any:
+    """This process's clock: the virtual clock when started by `can-hil run --clock virtual`
+    (CAN_HIL_CLOCK_FD, the channel to the clock master), else real time."""
+    global _CLOCK
+    if _CLOCK is None:
+        fd = os.environ.get("CAN_HIL_CLOCK_FD")
+        if fd:
+            from can_hil.emulator.vclock import VirtualClock
+
+            _CLOCK = VirtualClock(int(fd), role)
+        else:
+            _CLOCK = REAL
+    return _CLOCK
 
 
 class StepClock:
@@ -145,8 +205,9 @@ class StepClock:
     wait(): the step's own work, without the sleep.
     """
 
-    def __init__(self, t0: float, dt: float, max_log: int = 2_000_000) -> None:
+    def __init__(self, t0: float, dt: float, max_log: int = 2_000_000, clock: Any = None) -> None:
         self.t0, self.dt = t0, dt
+        self.clock = REAL if clock is None else clock
         self.k = 0
         self.woke = t0
         self.late = np.zeros(min(max_log, 1 << 16))
@@ -165,7 +226,7 @@ class StepClock:
             self.cpu[self.n - 1] = time.thread_time() - self._cpu0
             self._cpu0 = None
         d = self.due(self.k)
-        self.woke = sleep_until(d)
+        self.woke = sleep_until(d) if self.clock is REAL else self.clock.sleep_until(d)
         late = self.woke - d
         if self.n >= self.late.size and self.late.size < self.max_log:
             size = min(self.late.size * 2, self.max_log)

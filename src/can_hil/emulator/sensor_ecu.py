@@ -23,10 +23,9 @@ from can_hil.control.controller import Controller
 from can_hil.control.trigger import EventTrigger
 from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
 from can_hil.emulator.realtime import (
+    clock,
     leave_realtime,
-    now,
     save_timing,
-    sleep_until,
     timing_stats,
     try_realtime,
 )
@@ -62,12 +61,15 @@ def run_sensor(
     def tx(m: can.Message) -> can.Message:
         return m if sender is None else secured.secure(m, sender)
 
-    with open_bus() as bus:
+    clk = clock(role)
+    now, sleep_until = clk.now, clk.sleep_until
+    with clk.bus(open_bus()) as bus:
         ready(role)
-        t0, run_id = wait_for_start(bus)
+        t0, run_id = wait_for_start(bus, clock=clk)
         if sender is not None:  # lets the actuator's receiver (re)synchronise
             bus.send(secured.sync_frame(sender))
-        try_realtime("sensor")
+        if not clk.virtual:
+            try_realtime("sensor")
         stopped = False
         i0 = max(0, int(np.ceil((now() - t0) / h)))  # > 0 when joining a run under way
         if i0:
@@ -75,11 +77,14 @@ def run_sensor(
         for i in range(i0, n_samples):
             due = t0 + i * h
             woke_late.append(sleep_until(due) - due)
+            # the rig publishes step i*sps half a step after `due`: one wake-up there, not
+            # polls from `due` on (they were most of a full-car sensor ECU's CPU time)
+            sleep_until(due + 0.5 * sc.step_s)
             c0 = time.thread_time()
             # wait for the rig's step i*sps (it runs half a step after the due time)
             deadline = due + 5 * sc.step_s
             while (p := io.read_plant()).k < i * sps and now() < deadline:
-                time.sleep(0.0001)
+                clk.sleep(0.0001)
             late.append(now() - due)
             if p.k != i * sps:
                 off_step += 1  # the rig was late or ahead: this is not exactly y(i h)

@@ -46,6 +46,7 @@ def summarize_vehicle(
     bus_desc: str = "",
     wall_s: float | None = None,
     budget: verdict.Budget | None = None,
+    clock: str = "real-time",
 ) -> dict[str, Any]:
     from can_hil.sim.simulate import network_bounds
 
@@ -54,7 +55,9 @@ def summarize_vehicle(
     log = buslog.read(out / "bus.log")
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     stalls = stallmon.load(out)
-    if stalls is None and log.t0 is not None and (out / "shaper_delays.csv").exists():
+    # virtual time has no host stalls: the shaper's record is a real-time witness only
+    real = clock != "virtual"
+    if stalls is None and real and log.t0 is not None and (out / "shaper_delays.csv").exists():
         stalls = stallmon.from_shaper_log(out / "shaper_delays.csv", log.t0)
     sensors = {
         c: [json.loads(p.read_text()) for p in sorted(out.glob(f"sensor-{c}-*.json"))]
@@ -127,6 +130,19 @@ def summarize_vehicle(
             # released samples due at a corner's actuator loop within the run, never reached
             "samples_due_not_reached": lost,
             "wall_time_s": wall_s,
+            "clock": clock,
+        }
+    )
+    from can_hil.emulator.vehicle_replay import replay_vehicle
+
+    replay = replay_vehicle(sc, ctrl, out)
+    d["replay"] = replay
+    d["rms_vs_replay_percent"] = (
+        None
+        if replay is None
+        else {
+            "heave": _pct(d["heave_rms_mps2"], replay["heave_rms_mps2"]),
+            "pitch": _pct(d["pitch_rms_radps2"], replay["pitch_rms_radps2"]),
         }
     )
     for role in ("rig", "shaper"):
@@ -142,7 +158,7 @@ def summarize_vehicle(
         if (out / f"actuator-{c}.json").exists()
     }
     hs = next((ch["host_stalls"] for ch in checks.values() if "host_stalls" in ch), None)
-    d["realtime"] = verdict.judge(verdict.load(out), checks, budget, hs)
+    d["realtime"] = verdict.judge(verdict.load(out), checks, budget, hs, clock=clock)
     verdict.set_aside(d, d["realtime"])
     (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
     return d
@@ -213,7 +229,7 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
     ident = (
         f"emulated full-vehicle run: controller {d['controller']} | {d['road']} | fault "
         f"{d['fault']} | seed {d['seed']} (delay seeds {d['delay_seeds']}) | law {d['law']} | "
-        f"bus {d['bus']}"
+        f"bus {d['bus']} | clock {d.get('clock', 'real-time')}"
     )
     load = d["bus_load"].get("bus_load_percent", {})
     nan = float("nan")
@@ -255,6 +271,13 @@ def format_vehicle_run(d: dict[str, Any]) -> str:
             f"  roll RMS    {d['roll_rms_radps2']:.4f} rad/s^2 (offline "
             f"{o['roll_rms_radps2']:.4f})",
         ]
+        rp, rpc = d.get("replay"), d.get("rms_vs_replay_percent")
+        if rp and rpc:
+            ride.append(
+                f"  offline replay of its network events: heave RMS "
+                f"{rp['heave_rms_mps2']:.4f} m/s^2 ({rpc['heave']:+.2e} %), pitch RMS "
+                f"{rp['pitch_rms_radps2']:.4f} rad/s^2 ({rpc['pitch']:+.2e} %)"
+            )
     lines = [*verdict.headline(v), ident, *ride, *corner_lines]
     lines.append(
         f"  bus load    {d['bus_load'].get('total_bus_load_percent', 0):.2f} % of 500 kbit/s: "

@@ -28,6 +28,9 @@ import numpy as np
 from can_hil.errors import InputError
 
 KEPT, NOT_KEPT = "real-time kept", "not in real time"
+# `can-hil run --clock virtual`: every node waits for the others, so no step is late and
+# the ride numbers hold on any host; the bus checks still judge the run
+VIRTUAL = "virtual time (lock-step): real time not at stake"
 EXIT_NOT_REAL_TIME = 3  # `can-hil run`: the run ended, but not in real time
 JUDGED = ("rig", "actuator", "sensor")  # fixed-step nodes; each must leave a record
 RIDE_NOT_VALID = "ride_not_valid"
@@ -192,11 +195,15 @@ def judge(
     bus_checks: dict[str, dict[str, Any]],
     budget: Budget | None = None,
     host_stalls: dict[str, Any] | None = None,
+    clock: str = "real-time",
 ) -> dict[str, Any]:
     """The verdict on a run: `verdict` (KEPT or NOT_KEPT), `kept`, `reasons` (one
     sentence each: which node, how many misses, the worst lateness), the budget, each
     node's figures, the unexplained deliveries per bus_checks entry (the quarter car's
-    "bus", or each corner)."""
+    "bus", or each corner).  With clock "virtual" the nodes' lateness is not judged
+    (virtual time waits for every node; their CPU figures are still reported), the
+    records and the bus checks are: `verdict` is then VIRTUAL when they hold."""
+    virtual = clock == "virtual"
     b = budget or Budget()
     counts: dict[str, int] = {}
     for n in nodes:
@@ -206,7 +213,7 @@ def judge(
     for n in nodes:
         label = n.role if counts[n.role] == 1 else f"{n.role} (pid {n.pid})"
         f = per[label] = figures(n, b)
-        if not n.judged:
+        if not n.judged or virtual:
             continue
         late = f["late_over_miss_ms"] > f["allowed_misses"]
         hard = f["late_over_hard_ms"] > 0
@@ -236,7 +243,8 @@ def judge(
         )
     kept = not reasons
     return {
-        "verdict": KEPT if kept else NOT_KEPT,
+        "verdict": (VIRTUAL if virtual else KEPT) if kept else NOT_KEPT,
+        "clock": clock,
         "kept": kept,
         "reasons": reasons,
         "budget": asdict(b),
@@ -263,6 +271,8 @@ def set_aside(d: dict[str, Any], verdict: dict[str, Any]) -> None:
 def headline(v: dict[str, Any]) -> list[str]:
     """The verdict as the first line(s) of a printed summary."""
     b = Budget(**v["budget"])
+    if v["kept"] and v.get("clock") == "virtual":
+        return [f"verdict: {VIRTUAL} (bus checks held; no node's lateness judged)"]
     if v["kept"]:
         return [f"verdict: {KEPT} (budget: {b.describe()})"]
     return [
