@@ -2,10 +2,10 @@
 
     OMP_NUM_THREADS=1 python benchmarks/bench_certify_solvers.py
 
-Cases: the rho-independent test DOFC (certify_tools.example_skyhook, c = 1500 N s/m) on
+Cases: the rho-independent test DOFC (design/certify/examples.py example_skyhook, c = 1500 N s/m) on
 rho in [0.9, 1] (affine loop: 2 Wirtinger LMIs 59 x 59 per eta point, 4 in all), and the
 paper's eq. 51 controller with Jensen at its vertices (2 LMIs 35 x 35).  Prints wall time
-(s), gamma ((m/s^2|m)/(m/s)) and scope for IPM (design/lmisolve.py) and CLARABEL.
+(s), gamma ((m/s^2|m)/(m/s)) and scope for IPM (design/solver/lmisolve.py) and CLARABEL.
 """
 
 from __future__ import annotations
@@ -13,8 +13,8 @@ from __future__ import annotations
 import time
 
 from can_hil.control.controller import load
-from can_hil.design.certify import certify
-from can_hil.design.certify_tools import example_skyhook, with_rho_bounds
+from can_hil.design.certify.certificate import certify
+from can_hil.design.certify.examples import example_skyhook, with_rho_bounds
 
 CASES = [
     ("skyhook [0.9, 1], wirtinger", with_rho_bounds(example_skyhook(1500.0), 0.9), "wirtinger", 2),

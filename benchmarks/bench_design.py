@@ -6,17 +6,17 @@
     python benchmarks/bench_design.py --no-methods   # only the solver comparison
 
 Part 0 times each method end to end as `can-hil design` runs it: the comfort design
-(design.comfort.design with the default weights and limits, then the Wirtinger
-certificate, design.certify, grid 5 + dense re-check, IPM solver; and the same
+(design.synthesis.comfort.design with the default weights and limits, then the Wirtinger
+certificate, design.certify.certificate, grid 5 + dense re-check, IPM solver; and the same
 certificate with CLARABEL if --clarabel-cert) against Theorem 2
-(synthesis.synthesize with the default settings, CLARABEL, up to 10 convex-concave
+(synthesize.synthesize with the default settings, CLARABEL, up to 10 convex-concave
 rounds and the Theorem-1 re-certification), and prints the ratio.
 
 Part 1 solves the identical cvxpy problem (Table 1, h = 20 ms, tau in
 [10, 50] ms, rho in [0.2, 1], eps >= 0.5, the paper's Lemma-2 tangent
 points) with each solver and prints wall time (s), iterations, residuals,
 the gamma reached and the time ratio.  Part 2 (--full) times
-synthesis.synthesize(max_iter=N) end to end -- margin back-off, recovery,
+synthesize.synthesize(max_iter=N) end to end -- margin back-off, recovery,
 checks and the Theorem-1 re-certification all run on the chosen solver --
 and prints the claimed and certified gamma, or the error if a solver
 cannot deliver a verified controller.
@@ -29,7 +29,8 @@ import json
 import sys
 import time
 
-from can_hil.design import sdp, synthesis, theorem2
+from can_hil.design.solver import sdp
+from can_hil.design.synthesis import synthesize, theorem2
 from can_hil.model.plant import QuarterCar
 
 UNIT = "(m/s^2|m)/(m/s)"
@@ -63,7 +64,7 @@ def _progress(msg: str) -> None:
 def full_once(solver: str, max_iter: int) -> dict:
     t0 = time.perf_counter()
     try:
-        r = synthesis.synthesize(solver=solver, max_iter=max_iter, progress=_progress)
+        r = synthesize.synthesize(solver=solver, max_iter=max_iter, progress=_progress)
         out = {
             "ok": True,
             "status": r.status,
@@ -78,8 +79,8 @@ def full_once(solver: str, max_iter: int) -> dict:
 
 
 def methods_once(clarabel_cert: bool) -> dict:
-    from can_hil.design import comfort
-    from can_hil.design.certify import certify
+    from can_hil.design.certify.certificate import certify
+    from can_hil.design.synthesis import comfort
 
     out: dict = {}
     t0 = time.perf_counter()
@@ -103,7 +104,7 @@ def methods_once(clarabel_cert: bool) -> dict:
             "gamma": cc.gamma,
         }
     t0 = time.perf_counter()
-    r = synthesis.synthesize(progress=_progress)
+    r = synthesize.synthesize(progress=_progress)
     out["theorem2"] = {
         "time_s": time.perf_counter() - t0,
         "gamma": r.gamma,

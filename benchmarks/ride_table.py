@@ -7,9 +7,9 @@ Bump: built-in `bump` (30 km/h, paper fault profile, uniform delays [10, 50] ms,
 80 km/h (scenarios/random-class-a-40kmh.toml with the road replaced; road and delay seed
 0..4, 10 s).  "%" = relative to passive on the same seed (negative = better); "worst" =
 the least improvement over the seeds.  a_w: ISO 2631-1 Wk-weighted RMS (sim/wk.py).
-Certificate: design.certify, Wirtinger, rho grid 5 + dense re-check 201 (the sampled
+Certificate: design.certify.certificate, Wirtinger, rho grid 5 + dense re-check 201 (the sampled
 certificate of comfort-sampled-r4 is in its file: `can-hil analyze FILE --method sampled`).
-Physical limit: design/ridelimit.py (ideal prediction over 70 ms data age, full-state
+Physical limit: design/synthesis/ridelimit.py (ideal prediction over 70 ms data age, full-state
 Wk-LQR, |uf| <= 3000 N), road seeds 0..2.
 """
 
@@ -105,7 +105,7 @@ def main() -> int:
         allr = b + ra["A40"] + ra["C80"]
         scope, gam = "-", None
         if not a.no_cert:
-            from can_hil.design.certify import certify
+            from can_hil.design.certify.certificate import certify
 
             cr = certify(c, rho_grid=5)
             scope = (
@@ -132,7 +132,7 @@ def main() -> int:
               f"{d['A40'][0]:.1f} ({d['A40'][1]:.1f}) | {d['C80'][0]:.1f} ({d['C80'][1]:.1f}) | "
               f"{d['C80_tyre']:.3f} | {scope} | {g} |", flush=True)  # fmt: skip
     if not a.no_limit:
-        from can_hil.design import ridelimit as L
+        from can_hil.design.synthesis import ridelimit as L
 
         print("\nphysical limit (ideal prediction over 70 ms, full-state Wk-LQR, |uf| <= 3000 N "
               "saturated, road seeds 0-2):")  # fmt: skip

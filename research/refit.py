@@ -6,9 +6,9 @@ import sys
 from dataclasses import replace
 
 import numpy as np
+from can_hil.design.comfort import rho_schedule
 
 from can_hil.control.controller import Trigger, load
-from can_hil.design.comfort import rho_schedule
 
 src, lo, hi, dst = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 c = load(src)

@@ -1,4 +1,4 @@
-"""design/certify.py (+ wirtinger, lmiform, lmisolve, certify_tools): the Theorem 1
+"""design/certify/certificate.py (+ wirtinger, lmiform, lmisolve, examples): the Theorem 1
 certificate, Jensen and Wirtinger, over the rho range (docs/comfort.md)."""
 
 from __future__ import annotations
@@ -11,22 +11,25 @@ from typing import Any
 import numpy as np
 import pytest
 
+import certify_helpers
 from can_hil.control import controller
 from can_hil.control.schedule import schedule
-from can_hil.design import certify, certify_tools, certproblem, lmiform, lmisolve, wirtinger
+from can_hil.design.certify import certificate, certproblem, examples, wirtinger
+from can_hil.design.certify.theorem1 import theorem1_matrix
 from can_hil.design.closed_loop import ClosedLoop, closed_loop
 from can_hil.design.hinf import closed_loop_hinf
-from can_hil.design.theorem1 import theorem1_matrix
+from can_hil.design.solver import lmiform, lmisolve
 from can_hil.model.plant import QuarterCar
 
-# one namespace over the four modules of the certificate (private helpers included)
+# one namespace over the modules of the certificate (private helpers included)
 C: Any = SimpleNamespace(
     **{
         **vars(lmiform),
         **vars(wirtinger),
         **vars(certproblem),
-        **vars(certify),
-        **vars(certify_tools),
+        **vars(certificate),
+        **vars(examples),
+        **vars(certify_helpers),
     }
 )
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +47,7 @@ NONAFF = replace(
 
 
 @pytest.fixture(scope="module")
-def affine_jensen() -> certify.CertResult:
+def affine_jensen() -> certificate.CertResult:
     return C.certify(AFFINE, method="jensen")
 
 
@@ -106,7 +109,7 @@ def test_svec_map_and_structured_schur_are_exact() -> None:
             assert M[i, j] == pytest.approx(ref, rel=1e-9, abs=1e-9 * np.abs(M).max())
 
 
-def test_affine_controller_is_exact_on_the_interval(affine_jensen: certify.CertResult) -> None:
+def test_affine_controller_is_exact_on_the_interval(affine_jensen: certificate.CertResult) -> None:
     r = affine_jensen
     assert r.affine and r.certified and r.interval_certified
     assert r.scope == C.SCOPE_AFFINE
@@ -115,7 +118,7 @@ def test_affine_controller_is_exact_on_the_interval(affine_jensen: certify.CertR
     assert r.lmi_max_eig < 0
 
 
-def test_sdp_solution_recheck(affine_jensen: certify.CertResult) -> None:
+def test_sdp_solution_recheck(affine_jensen: certificate.CertResult) -> None:
     """Every LMI block negative (positive) with a margin at the returned values, and gamma
     above the independent H-infinity lower bounds."""
     r = affine_jensen
@@ -134,7 +137,7 @@ def test_sdp_solution_recheck(affine_jensen: certify.CertResult) -> None:
     assert np.linalg.eigvalsh(M.evaluate(r.values)).max() < 0
 
 
-def test_unit_invariance(affine_jensen: certify.CertResult) -> None:
+def test_unit_invariance(affine_jensen: certificate.CertResult) -> None:
     """Time in 0.1 s units and lengths in mm: same gamma (1 %) and verdict."""
     c2, p2, net, perf = C.rescale_units(AFFINE, QuarterCar(), 0.1, 1e-3)
     r2 = C.certify(c2, plant=p2, method="jensen", perf=perf, **net)
@@ -166,7 +169,7 @@ def test_paper_controller_vertices_only() -> None:
     assert r.lmi_max_eig > 0  # the vertex certificate does fail between the vertices
 
 
-def test_wirtinger_not_worse_than_jensen(affine_jensen: certify.CertResult) -> None:
+def test_wirtinger_not_worse_than_jensen(affine_jensen: certificate.CertResult) -> None:
     r = C.certify(AFFINE, method="wirtinger")
     assert r.certified and r.scope == C.SCOPE_AFFINE
     assert r.gamma <= affine_jensen.gamma * (1 + 2e-3)

@@ -1,4 +1,4 @@
-"""Comfort design (design/comfort.py, `can-hil design --objective comfort`), the default
+"""Comfort design (design/synthesis/comfort.py, `can-hil design --objective comfort`), the default
 controller, and `can-hil analyze` on the certificate's scopes (docs/comfort.md)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import pytest
 
 from can_hil.cli import main
 from can_hil.control import controller
-from can_hil.design import comfort
+from can_hil.design.synthesis import comfort
 from can_hil.model.scenario import load as load_scenario
 from can_hil.sim.simulate import simulate
 

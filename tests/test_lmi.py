@@ -13,17 +13,20 @@ import numpy as np
 import pytest
 
 from can_hil.control.controller import Vertex, from_dict
-from can_hil.design import closed_loop, hinf, sdp, synthesis, theorem1
+from can_hil.design import closed_loop, hinf
+from can_hil.design.certify import theorem1
+from can_hil.design.solver import sdp
+from can_hil.design.synthesis import synthesize
 from can_hil.errors import InputError
 from can_hil.model.plant import QuarterCar
 
 
 @pytest.fixture(scope="module")
-def design() -> synthesis.DesignResult:
-    return synthesis.synthesize(max_iter=2)
+def design() -> synthesize.DesignResult:
+    return synthesize.synthesize(max_iter=2)
 
 
-def test_synthesis_on_the_paper_example_is_verified(design: synthesis.DesignResult) -> None:
+def test_synthesis_on_the_paper_example_is_verified(design: synthesize.DesignResult) -> None:
     d = design
     # round 1 is Theorem 2 exactly as printed; the paper reports gamma_min = 75.69
     assert 75.0 < d.gamma_theorem2_min < 77.0
@@ -51,7 +54,7 @@ def test_synthesis_on_the_paper_example_is_verified(design: synthesis.DesignResu
     assert c2.extra["design"]["gamma_certified"] == pytest.approx(d.gamma_certified)
 
 
-def test_analysis_rejects_a_destabilizing_controller(design: synthesis.DesignResult) -> None:
+def test_analysis_rejects_a_destabilizing_controller(design: synthesize.DesignResult) -> None:
     c = design.controller
     flipped = replace(
         c,
@@ -65,7 +68,7 @@ def test_analysis_rejects_a_destabilizing_controller(design: synthesis.DesignRes
     assert not all(res.stable.values())
 
 
-def test_analysis_certifies_the_design_with_a_given_claim(design: synthesis.DesignResult) -> None:
+def test_analysis_certifies_the_design_with_a_given_claim(design: synthesize.DesignResult) -> None:
     res = theorem1.analyze(design.controller, gamma_claim=design.gamma)
     assert res.certified and res.status == "optimal"
     assert res.gamma <= design.gamma * (1 + 1e-6)
@@ -87,13 +90,13 @@ def test_analysis_certifies_the_design_with_a_given_claim(design: synthesis.Desi
 )
 def test_bad_input_is_refused(kw: dict, match: str) -> None:
     with pytest.raises(InputError, match=match):
-        synthesis.synthesize(**kw)
+        synthesize.synthesize(**kw)
 
 
 @pytest.mark.parametrize("eps0", [0.99, 5.0])
 def test_huge_eps_min_reports_the_trigger_as_infeasible(eps0: float) -> None:
     with pytest.raises(sdp.DesignError) as ei:
-        synthesis.synthesize(eps_min=float(eps0), fault_tolerant=False, max_iter=1)
+        synthesize.synthesize(eps_min=float(eps0), fault_tolerant=False, max_iter=1)
     e = ei.value
     assert e.status == "infeasible" and e.constraint_set == "trigger"
     assert "eps_min" in str(e)
@@ -101,13 +104,13 @@ def test_huge_eps_min_reports_the_trigger_as_infeasible(eps0: float) -> None:
 
 def test_absurd_delay_reports_infeasibility() -> None:
     with pytest.raises(sdp.DesignError) as ei:
-        synthesis.synthesize(tau_M=5.0, fault_tolerant=False, time_triggered=True, max_iter=1)
+        synthesize.synthesize(tau_M=5.0, fault_tolerant=False, time_triggered=True, max_iter=1)
     e = ei.value
     assert e.status == "infeasible" and e.constraint_set == "delay"
     assert "tau_M" in str(e)
 
 
-def test_hinf_references_are_consistent(design: synthesis.DesignResult) -> None:
+def test_hinf_references_are_consistent(design: synthesize.DesignResult) -> None:
     ref = hinf.hinf_references(controllers={"ft": design.controller})
     lb = ref["lower_bound"]["gamma"]
     passive = ref["passive"]["hinf"]
@@ -143,7 +146,7 @@ def test_closed_loop_matches_eq_15() -> None:
     assert np.allclose(cl.Xi, np.hstack([C1, 0.6 * D1 @ Df]))
 
 
-def test_cli_analyze_and_bad_input(design: synthesis.DesignResult, tmp_path, capsys) -> None:
+def test_cli_analyze_and_bad_input(design: synthesize.DesignResult, tmp_path, capsys) -> None:
     import argparse
 
     from can_hil.commands.analyze import add_subparser as add_analyze_parser
@@ -174,7 +177,7 @@ def test_cli_analyze_and_bad_input(design: synthesis.DesignResult, tmp_path, cap
 
 def test_shared_output_design_is_certified_between_the_vertices() -> None:
     """Beyond the paper: shared Cf, Df make the vertex LMIs cover every rho."""
-    d = synthesis.synthesize(shared_output=True, max_iter=1)
+    d = synthesize.synthesize(shared_output=True, max_iter=1)
     v1, v2 = d.controller.vertices
     assert np.allclose(v1.Df, v2.Df) and np.allclose(v1.Cf, v2.Cf)
     assert not np.allclose(v1.Af, v2.Af)

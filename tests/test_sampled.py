@@ -1,4 +1,4 @@
-"""The sampled certificate (design/sampled.py): its model is the simulator's loop, its
+"""The sampled certificate (design/certify/sampled.py): its model is the simulator's loop, its
 claims are re-checked and hold on simulated runs."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from can_hil.control.controller import load
-from can_hil.design import sampled
+from can_hil.design.certify import sampled
 from can_hil.errors import InputError
 from can_hil.model.plant import QuarterCar, discretize_plant
 from can_hil.model.scenario import load as load_scenario

@@ -1,4 +1,4 @@
-"""The sampled certificate over the whole fault range (design/sampled_interval.py): the
+"""The sampled certificate over the whole fault range (design/certify/sampled_interval.py): the
 schedule is the controller the ECU runs, and a certificate solved at two gains holds at
 rho values it never saw."""
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from can_hil.control.controller import load
-from can_hil.design import sampled
-from can_hil.design.sampled_interval import certify_interval, schedule
+from can_hil.design.certify import sampled
+from can_hil.design.certify.sampled_interval import certify_interval, schedule
 from can_hil.errors import InputError
 from can_hil.model.plant import QuarterCar
 

@@ -1,9 +1,9 @@
 """`can-hil analyze`: Theorem 1 certification of a controller file.
 
 Default: the Wirtinger-based certificate over the whole rho range
-(`design/certify.py`, docs/comfort.md); `--method jensen` is the paper's
+(`design/certify/certificate.py`, docs/comfort.md); `--method jensen` is the paper's
 Theorem 1 with the same rho treatment; `--method theorem1` the original
-cvxpy analysis at chosen rho points (`design/theorem1.py`).
+cvxpy analysis at chosen rho points (`design/certify/theorem1.py`).
 
 Exit codes: 0 certified (the scope says over which rho set), 1 not certified
 or refused (unstable loop), 2 bad input (InputError, printed by cli.main).
@@ -53,7 +53,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         help="wirtinger (default: Wirtinger + reciprocally convex bound, over the rho range), "
         "jensen (the paper's Theorem 1 blocks, same rho treatment), theorem1 (the original "
         "cvxpy analysis at --rho points) or sampled (the loop as it runs: fixed step, "
-        "sampling, in-order step delays and the trigger's two branches; design/sampled.py)",
+        "sampling, in-order step delays and the trigger's two branches; design/certify/sampled.py)",
     )
     p.add_argument(
         "--dt",
@@ -120,7 +120,7 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--solver",
-        help="wirtinger/jensen: IPM (default, design/lmisolve.py) or CLARABEL; "
+        help="wirtinger/jensen: IPM (default, design/solver/lmisolve.py) or CLARABEL; "
         "theorem1: CLARABEL (default) or SCS",
     )
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
@@ -132,7 +132,8 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(a: argparse.Namespace) -> int:
     from can_hil.control.controller import load
-    from can_hil.design import sdp, theorem1
+    from can_hil.design.certify import theorem1
+    from can_hil.design.solver import sdp
 
     if a.controller == "passive":
         raise InputError("'passive' has no controller to analyze: use paper or a file path")
@@ -208,8 +209,8 @@ def run(a: argparse.Namespace) -> int:
 
 
 def describe_certificate(r: Any) -> list[str]:
-    """Human-readable lines of a `design.certify.CertResult` (also used by `design`)."""
-    from can_hil.design.certify import SCOPE_VERTICES
+    """Human-readable lines of a `design.certify.certificate.CertResult` (also used by `design`)."""
+    from can_hil.design.certify.certificate import SCOPE_VERTICES
 
     gam = "none" if r.gamma is None else f"{r.gamma:.4f} {GAMMA_UNIT}"
     if not r.stable:
@@ -254,7 +255,7 @@ def describe_certificate(r: Any) -> list[str]:
 
 
 def _run_certify(a: argparse.Namespace, ctrl: Any) -> int:
-    from can_hil.design.certify import certify
+    from can_hil.design.certify.certificate import certify
 
     say = (lambda m: None) if a.quiet else err
     say(
@@ -275,7 +276,7 @@ def _run_certify(a: argparse.Namespace, ctrl: Any) -> int:
 
 
 def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
-    from can_hil.design.sampled import certify_sampled
+    from can_hil.design.certify.sampled import certify_sampled
 
     say = (lambda m: None) if a.quiet else err
     if a.rho_grid < 2:
@@ -301,14 +302,14 @@ def _run_sampled(a: argparse.Namespace, ctrl: Any) -> int:
         )
     if a.pieces and a.interval:
         raise InputError("--pieces and --interval are two ways to the interval: choose one")
-    from can_hil.design.sampled import step_loop
+    from can_hil.design.certify.sampled import step_loop
     from can_hil.model.plant import QuarterCar
 
     step_loop(ctrl, QuarterCar(), ctrl.rho_bounds[0], a.dt)  # refuses a retarded DOFC now
     if a.interval:
         from dataclasses import replace
 
-        from can_hil.design.sampled_interval import certify_interval
+        from can_hil.design.certify.sampled_interval import certify_interval
 
         if a.eps is not None:
             ctrl = replace(ctrl, trigger=replace(ctrl.trigger, eps=a.eps))
@@ -392,7 +393,7 @@ def describe_interval(r: Any) -> list[str]:
 
 
 def describe_sampled(r: Any) -> list[str]:
-    """Human-readable lines of a `design.sampled.SampledCert` (also used by `design`)."""
+    """Human-readable lines of a `design.certify.sampled.SampledCert` (also used by `design`)."""
     gam = "none" if r.gamma is None else f"{r.gamma:.4f} {GAMMA_UNIT}"
     rows = ", ".join(
         f"{c.rho:.4g} (" + (f"max eig {c.max_eig:.2e}" if c.max_eig is not None else c.status) + ")"

@@ -1,9 +1,9 @@
 """`can-hil design`: comfort-weighted H2 design (default) or Theorem 2 synthesis.
 
-`--objective comfort` (default, `design/comfort.py`): Wk-weighted H2 controller,
+`--objective comfort` (default, `design/synthesis/comfort.py`): Wk-weighted H2 controller,
 reduced to 4 states, limits checked in simulation, then certified
-(`design/certify.py`); the file records the certificate's scope and gamma, or
-"not certified".  `--objective paper`: the paper's Theorem 2 (`design/synthesis.py`),
+(`design/certify/certificate.py`); the file records the certificate's scope and gamma, or
+"not certified".  `--objective paper`: the paper's Theorem 2 (`design/synthesis/synthesize.py`),
 so Table 2 stays reproducible.
 
 Progress goes to stderr; the result goes to stdout (text, or one JSON object with
@@ -90,7 +90,8 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         "--weights",
         metavar="JSON",
         help='H2 weights as a JSON object, e.g. \'{"q_v": 150, "r": 1e-6}\' (keys and SI '
-        "units: design/comfort.py H2Weights; default: the certified default controller's)",
+        "units: design/synthesis/comfort.py H2Weights; default: the certified default "
+        "controller's)",
     )
     g.add_argument("--eps", type=float, default=0.3, help="trigger threshold (1, default 0.3)")
     g.add_argument(
@@ -116,14 +117,15 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         choices=("wirtinger", "jensen", "sampled", "none"),
         default="wirtinger",
         help="certificate run at the end (default wirtinger; sampled: the loop as it runs at "
-        "1 ms, design/sampled.py, minutes; none: record 'not certified')",
+        "1 ms, design/certify/sampled.py, minutes; none: record 'not certified')",
     )
     g.add_argument("--rho-grid", type=int, default=5, help="certificate rho grid (default 5)")
     g.add_argument(
         "--cert-gamma",
         type=float,
         help="sampled: certify this gamma ((m/s^2|m)/(m/s)) for every rho in the range at "
-        "once (exact, design/sampled_interval.py) instead of each --rho-grid point on its own",
+        "once (exact, design/certify/sampled_interval.py) instead of each --rho-grid point on "
+        "its own",
     )
     g.add_argument(
         "--cert-pieces",
@@ -178,7 +180,8 @@ def _plant(a: argparse.Namespace) -> QuarterCar:
 
 
 def run(a: argparse.Namespace) -> int:
-    from can_hil.design import sdp, synthesis
+    from can_hil.design.solver import sdp
+    from can_hil.design.synthesis import synthesize
 
     plant = _plant(a)
     settings.check_design_inputs(
@@ -194,7 +197,7 @@ def run(a: argparse.Namespace) -> int:
     if a.objective == "comfort":
         return _run_comfort(a, plant, say)
     try:
-        res = synthesis.synthesize(
+        res = synthesize.synthesize(
             plant,
             rho_bounds=(a.rho_min, a.rho_max),
             h=a.h,
@@ -266,8 +269,8 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
 
     from can_hil.commands.analyze import describe_certificate
     from can_hil.control.controller import Network
-    from can_hil.design import comfort
-    from can_hil.design.certify import certify
+    from can_hil.design.certify.certificate import certify
+    from can_hil.design.synthesis import comfort
     from can_hil.errors import InputError
 
     t0 = time.perf_counter()
@@ -347,10 +350,10 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
 def _finish_sampled(
     a: argparse.Namespace, ctrl: Any, log: dict[str, Any], t0: float, t_design: float, say: Any
 ) -> int:
-    """The comfort design's end with the sampled certificate (design/sampled.py)."""
+    """The comfort design's end with the sampled certificate (design/certify/sampled.py)."""
 
     from can_hil.commands.analyze import describe_sampled
-    from can_hil.design.sampled import certify_sampled
+    from can_hil.design.certify.sampled import certify_sampled
 
     if a.cert_gamma is not None:
         return _finish_interval(a, ctrl, log, t0, t_design, say)
@@ -394,7 +397,7 @@ def _finish_interval(
     """The comfort design's end with the sampled certificate over the whole rho range."""
 
     from can_hil.commands.analyze import describe_interval
-    from can_hil.design.sampled_interval import certify_interval
+    from can_hil.design.certify.sampled_interval import certify_interval
 
     say(f"certificate: sampled at 1 ms, every rho at once at gamma {a.cert_gamma:g} (minutes) ...")
     cert = certify_interval(ctrl, a.cert_gamma, pieces=a.cert_pieces, progress=say)

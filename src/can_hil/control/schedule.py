@@ -7,7 +7,7 @@ sum_j w_j(rho) s_j (eq. 49 weights; D = Df at rho_max, so g(rho_max) = rho_max).
 closed-loop matrix is then affine in g, and g, quadratic in rho, maps [rho_min, rho_max]
 onto [g_lo, g_hi]: a certificate whose LMIs are convex in the loop matrices, imposed at
 the two rho where g is extreme, holds for every rho of the range
-(`design.certify`, `design.sampled_interval`).
+(`design.certify.certificate`, `design.certify.sampled_interval`).
 """
 
 from __future__ import annotations

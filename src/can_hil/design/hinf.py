@@ -22,7 +22,7 @@ from can_hil.control.controller import (
 from can_hil.design import settings
 from can_hil.design.closed_loop import ClosedLoop, closed_loop, si_plant
 from can_hil.design.pade import delayed_max_real
-from can_hil.design.sdp import (
+from can_hil.design.solver.sdp import (
     LMI_MARGIN,
     NW,
     NY,

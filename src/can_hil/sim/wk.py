@@ -1,7 +1,7 @@
 """ISO 2631-1:1997 Wk frequency weighting (vertical whole-body vibration, seated).
 
 Used for the Wk-weighted r.m.s. a_w of every run (`sim/metrics.py`) and as the
-comfort weight of the comfort design (`design/comfort.py`).
+comfort weight of the comfort design (`design/synthesis/comfort.py`).
 
 Wk(s) = Hh(s) Hl(s) Ht(s) Hs(s)  (ISO 2631-1 Annex A, Table A.2; same definition in
 ISO 8041), with w_i = 2 pi f_i:

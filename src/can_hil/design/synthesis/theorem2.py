@@ -15,8 +15,9 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from can_hil.design.certify.theorem1 import theorem1_matrix
 from can_hil.design.closed_loop import loop_of_gains
-from can_hil.design.sdp import (
+from can_hil.design.solver.sdp import (
     LMI_MARGIN,
     NU,
     NW,
@@ -31,7 +32,6 @@ from can_hil.design.sdp import (
     sym,
     sym2,
 )
-from can_hil.design.theorem1 import theorem1_matrix
 
 # --------------------------------------------------------------------------- Theorem 2
 

@@ -7,7 +7,7 @@ the weights of rho), the sensor samples every N = h/dt steps, a released sample
 reaches the actuator at a step in [dm, dM] = [tau_m, tau_M]/dt after it was
 taken, in order, and is applied from that step on.  That is a switched linear
 system on a finite automaton, certified here without the continuous-time
-delay bounds (Jensen, Wirtinger) of `design/certify.py`:
+delay bounds (Jensen, Wirtinger) of `design/certify/certificate.py`:
 
 * mode (p, d): p = phase in the sampling period (0..N-1), d = how many periods
   old the held slot is.  Live state zeta = [theta; v_k; v_(k-1); ...; v_(k-d)]
@@ -30,7 +30,7 @@ delay bounds (Jensen, Wirtinger) of `design/certify.py`:
 
 The solution is re-checked with numpy eigenvalues of every LMI (in the SI data,
 not the solver's scaling).  Between rho grid points: the neighbouring grid
-point's certificate is checked densely (a sampled check, as `design/certify.py`
+point's certificate is checked densely (a sampled check, as `design/certify/certificate.py`
 says of its own).  Road input: the simulator interpolates w linearly inside a
 step (FOH); here w is held (ZOH), an O(dt) difference in the input class only.
 """

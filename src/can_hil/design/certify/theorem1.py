@@ -27,7 +27,7 @@ from can_hil.control.controller import (
 from can_hil.design import settings
 from can_hil.design.closed_loop import ClosedLoop, closed_loop, delay_free_eigs
 from can_hil.design.hinf import closed_loop_hinf
-from can_hil.design.sdp import (
+from can_hil.design.solver.sdp import (
     ANALYSIS_REG,
     CHECK_TOL,
     GAMMA_UNIT_TXT,

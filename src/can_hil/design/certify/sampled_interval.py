@@ -1,6 +1,6 @@
 """The sampled certificate over the whole fault range in one solve, exact between grid points.
 
-`design.sampled` certifies the loop as it runs (1 ms steps, sampling, in-order delays,
+`design.certify.sampled` certifies the loop as it runs (1 ms steps, sampling, in-order delays,
 the trigger's two branches) at one constant rho.  Here the same automaton is certified
 for every rho in [rho_min, rho_max] at once, when the controller is *gain-scheduled*:
 its vertices share Af, Bf (= 0) and Cf and their Df are parallel (Df_j = s_j D; the
@@ -48,7 +48,7 @@ import numpy as np
 from can_hil.control.controller import Controller
 from can_hil.control.dofc import discretize
 from can_hil.control.schedule import Schedule, schedule
-from can_hil.design.sampled import (
+from can_hil.design.certify.sampled import (
     PMAX,
     Mode,
     Transition,

@@ -1,5 +1,5 @@
-"""The certificate's SDP on a set of loops (`design/certify.py`): assembly for the
-structured interior-point solver (`design/lmisolve.py`) or CLARABEL, the margin
+"""The certificate's SDP on a set of loops (`design/certify/certificate.py`): assembly for the
+structured interior-point solver (`design/solver/lmisolve.py`) or CLARABEL, the margin
 problem, and the numpy re-check of every LMI at the returned values.
 """
 
@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from can_hil.design.lmiform import _clarabel, _Lmi, _lmi_map, _Solve, _Vars, svec
-from can_hil.design.wirtinger import Loop, _variables, positivity_lmis, theta_lmi
+from can_hil.design.certify.wirtinger import Loop, _variables, positivity_lmis, theta_lmi
+from can_hil.design.solver.lmiform import _clarabel, _Lmi, _lmi_map, _Solve, _Vars, svec
 
 POS_FRACTION = 1e-3  # "> 0" constraints carry t / 1000 in the margin problem
 BOUND = 1e6  # bound on every LK matrix in the margin problem (internal units)
@@ -128,7 +128,7 @@ class _Problem:
 
     def _run(self, g_fixed, mode, margin=0.0):
         if self.solver == "IPM":
-            from can_hil.design import lmisolve
+            from can_hil.design.solver import lmisolve
 
             X, neg, pos, q, blocks = self._assemble_ipm(g_fixed, mode, margin)
             r = lmisolve.solve_lmis(X, blocks, q)

@@ -1,8 +1,9 @@
-"""The LMI data structure of the certificate (`design/certify.py`) and its solvers' inputs.
+"""The LMI data structure of the certificate (`design/certify/certificate.py`) and its
+solvers' inputs.
 
 Decision variables live in one vector x; an LMI is M(x) = sym(C0 + sum coef L' V R)
 with few matrix variables V.  `lmi_map` gives its svec form (for CLARABEL); the
-structured interior-point solver (`design/lmisolve.py`) uses the terms directly.
+structured interior-point solver (`design/solver/lmisolve.py`) uses the terms directly.
 """
 
 from __future__ import annotations

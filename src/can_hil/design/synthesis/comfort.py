@@ -22,7 +22,7 @@ design(plant, weights, limits, eps, Omega) -> (Controller, log); docs/comfort.md
    x1.4 per round until all hold; after `max_rounds` the binding limit is named.
 
 Units SI: N, m, m/s, m/s^2, s.  No gamma is claimed here: the caller certifies the
-result (`design.certify`) and records the certificate's scope and gamma in the file.
+result (`design.certify.certificate`) and records the certificate's scope and gamma in the file.
 """
 
 from __future__ import annotations

@@ -43,11 +43,8 @@ from typing import Any
 import numpy as np
 
 from can_hil.control.controller import Controller, check_network
-from can_hil.design.certproblem import _Problem
-from can_hil.design.closed_loop import ClosedLoop
-from can_hil.design.lmiform import _Solve
-from can_hil.design.pade import delayed_max_real
-from can_hil.design.wirtinger import (
+from can_hil.design.certify.certproblem import _Problem
+from can_hil.design.certify.wirtinger import (
     NY,
     Loop,
     _balancing,
@@ -57,6 +54,9 @@ from can_hil.design.wirtinger import (
     scheduled_extremes,
     theta_lmi,
 )
+from can_hil.design.closed_loop import ClosedLoop
+from can_hil.design.pade import delayed_max_real
+from can_hil.design.solver.lmiform import _Solve
 from can_hil.errors import InputError
 from can_hil.model.plant import QuarterCar
 

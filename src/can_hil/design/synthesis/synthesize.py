@@ -23,8 +23,9 @@ from can_hil.control.controller import (
     check_trigger,
 )
 from can_hil.design import settings
+from can_hil.design.certify.theorem1 import AnalysisResult, analyze
 from can_hil.design.closed_loop import delay_free_eigs
-from can_hil.design.sdp import (
+from can_hil.design.solver.sdp import (
     BACKOFFS,
     INTERIOR_RHO,
     NX,
@@ -38,8 +39,7 @@ from can_hil.design.sdp import (
     solve_sdp,
     status_word,
 )
-from can_hil.design.theorem1 import AnalysisResult, analyze
-from can_hil.design.theorem2 import (
+from can_hil.design.synthesis.theorem2 import (
     Centers,
     Theorem2,
     diagnose_failure,

@@ -13,7 +13,7 @@ from scipy import linalg as sla
 
 from can_hil.control.controller import Controller
 from can_hil.design.closed_loop import closed_loop
-from can_hil.design.lmiform import Term, _Lmi, _Vars
+from can_hil.design.solver.lmiform import Term, _Lmi, _Vars
 from can_hil.model.plant import QuarterCar
 
 NY, NW = 2, 1
