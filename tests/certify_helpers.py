@@ -11,9 +11,9 @@ from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from can_hil.design.certify.certificate import certify
 
 from can_hil.control.controller import Controller
+from can_hil.design.certify.certificate import certify
 from can_hil.model.plant import QuarterCar
 
 

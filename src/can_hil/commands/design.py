@@ -16,17 +16,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from can_hil.commands.output import (
+    describe_certificate,
+    describe_interval,
+    describe_sampled,
+    err,
+    fmt_omega,
+)
 from can_hil.design import settings
 from can_hil.design.settings import GAMMA_UNIT
 from can_hil.model.plant import QuarterCar
 
-OMEGA_UNITS = (("s^4/m^2", "s^2/m^2"), ("s^2/m^2", "1/m^2"))  # y = [m/s^2, m]
 #: The design options as the library's messages should name them.
 OPTION_NAMES = {
     "h": "--h",
@@ -37,19 +42,6 @@ OPTION_NAMES = {
     "eps_min": "--eps-min",
     "time_triggered": "--time-triggered",
 }
-
-
-def err(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def fmt_omega(Om: np.ndarray | None, eps: float = 1.0) -> str:
-    if Om is None:
-        return "n/a (time-triggered)" if eps == 0 else "n/a"
-    return (
-        f"[[{Om[0, 0]:.6g} {OMEGA_UNITS[0][0]}, {Om[0, 1]:.3g} {OMEGA_UNITS[0][1]}], "
-        f"[{Om[1, 0]:.3g} {OMEGA_UNITS[1][0]}, {Om[1, 1]:.6g} {OMEGA_UNITS[1][1]}]]"
-    )
 
 
 def _plant_args(p: argparse.ArgumentParser) -> None:
@@ -267,7 +259,6 @@ def run(a: argparse.Namespace) -> int:
 def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
     from dataclasses import fields
 
-    from can_hil.commands.analyze import describe_certificate
     from can_hil.control.controller import Network
     from can_hil.design.certify.certificate import certify
     from can_hil.design.synthesis import comfort
@@ -352,7 +343,6 @@ def _finish_sampled(
 ) -> int:
     """The comfort design's end with the sampled certificate (design/certify/sampled.py)."""
 
-    from can_hil.commands.analyze import describe_sampled
     from can_hil.design.certify.sampled import certify_sampled
 
     if a.cert_gamma is not None:
@@ -396,7 +386,6 @@ def _finish_interval(
 ) -> int:
     """The comfort design's end with the sampled certificate over the whole rho range."""
 
-    from can_hil.commands.analyze import describe_interval
     from can_hil.design.certify.sampled_interval import certify_interval
 
     say(f"certificate: sampled at 1 ms, every rho at once at gamma {a.cert_gamma:g} (minutes) ...")
