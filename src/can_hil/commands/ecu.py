@@ -3,12 +3,31 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from can_hil.commands.options import is_full, scenario_args, vehicle_args, vehicle_scenario
 from can_hil.errors import InputError
 from can_hil.firmware.runtime import BACKENDS
+
+if TYPE_CHECKING:
+    from can_hil.emulator.shaper import Shaper
+    from can_hil.model.network import CanBusConfig
+
+
+def _canbus_shaper(
+    h: float, tau_m: float, tau_M: float, seed: int, cfg: CanBusConfig, time_base: str, full: bool
+) -> Callable[[float], Shaper]:
+    """The factory of the shaper on the CAN bus model (`emulator/canbus_shaper.py`): t0 (s,
+    the run's time base) -> CanBusShaper; the secured data path as the environment sets it."""
+    from can_hil.can import secured
+    from can_hil.emulator.canbus_shaper import CanBusShaper
+
+    def make(t0: float) -> CanBusShaper:
+        return CanBusShaper(h, tau_m, tau_M, seed, t0, cfg, secured.enabled(), time_base, full=full)
+
+    return make
 
 
 def run(a: argparse.Namespace) -> int:
@@ -60,9 +79,11 @@ def run(a: argparse.Namespace) -> int:
         from can_hil.control.controller import check_network
 
         check_network(h, tm, tM)
-        return main_shaper(
-            h, tm, tM, a.seed or 0, out, a.duration, a.time_base, a.delay, canbus=canbus, full=full
-        )
+        seed = a.seed or 0
+        make = None
+        if canbus is not None:
+            make = _canbus_shaper(h, tm, tM, seed, canbus, a.time_base, full)
+        return main_shaper(h, tm, tM, seed, out, a.duration, a.time_base, a.delay, make=make)
     sc = vehicle_scenario(a)
     corners = _corners(a.role, getattr(a, "corner", None), is_full(sc))
     assert out is not None  # rig, sensor and actuator default to --out .

@@ -23,6 +23,7 @@ import bisect
 import csv
 import os
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -41,7 +42,6 @@ from can_hil.emulator.node import (
     write_json,
 )
 from can_hil.emulator.realtime import now, sleep_until, try_realtime
-from can_hil.model.network import CanBusConfig
 
 # at import, before READY: imported at the first corner's frame it cost 30-50 ms and
 # delivered every corner's first sample late
@@ -173,9 +173,11 @@ def run_shaper(
     duration: float | None = None,
     time_base: str = "seq",
     distribution: str = "uniform",
-    canbus: CanBusConfig | None = None,
-    full: bool = False,
+    make: Callable[[float], Shaper] | None = None,
 ) -> int:
+    """The shaper process.  `make(t0)` builds the shaper once the run's time base t0 (s,
+    monotonic) is known (the caller picks the kind, e.g. the CAN bus model's); None: the
+    uniform or distribution-drawn Shaper."""
     with open_bus() as bus:
         ready("shaper")
         if time_base == "seq":
@@ -184,14 +186,10 @@ def run_shaper(
             t0, run_id = now(), 0
         rt_sched = try_realtime("shaper")
         sh: Shaper
-        if canbus is None:
+        if make is None:
             sh = Shaper(h, tau_m, tau_M, seed, t0, time_base, distribution=distribution)
         else:
-            from can_hil.emulator.canbus_shaper import CanBusShaper
-
-            sh = CanBusShaper(
-                h, tau_m, tau_M, seed, t0, canbus, secured.enabled(), time_base, full=full
-            )
+            sh = make(t0)
         rows: list[tuple[int, float, float, float, float, int]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False
