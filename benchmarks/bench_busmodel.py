@@ -22,9 +22,9 @@ import numpy as np
 
 from can_hil.control import controller
 from can_hil.control.busdelay import CanBusDelay
+from can_hil.control.network import network_bounds
 from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import load
-from can_hil.sim.simulate import network_bounds
 
 
 def stats(name: str, d_s: np.ndarray, worst_s: float, tau_M: float) -> str:

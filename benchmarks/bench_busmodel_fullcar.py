@@ -25,10 +25,10 @@ import numpy as np
 
 from can_hil.control import controller
 from can_hil.control.busdelay import VehicleBusDelay
+from can_hil.control.network import network_bounds
 from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import load
-from can_hil.sim.simulate import network_bounds
-from can_hil.sim.vehicle import CORNERS
+from can_hil.model.vehicle import CORNERS
 
 
 def stats(name: str, d_s: np.ndarray, worst_s: float, tau_M: float) -> str:

@@ -21,7 +21,8 @@ from can_hil.control.busdelay import CORNER_SAMPLE_IDS, VehicleBusDelay
 from can_hil.errors import InputError
 from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import load
-from can_hil.sim.vehicle import CORNERS, simulate_vehicle
+from can_hil.model.vehicle import CORNERS
+from can_hil.sim.vehicle import simulate_vehicle
 from can_hil.sim.vehicle_metrics import vehicle_summary
 
 ROOT = Path(__file__).resolve().parents[1]

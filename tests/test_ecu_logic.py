@@ -140,7 +140,7 @@ def test_shaper_serves_every_corner_in_order_with_the_offline_seeds():
     verbatim, in order per corner, in due order overall, each corner's delays the draws
     of the offline full-car simulator's seed for that corner (less the guard)."""
     from can_hil.control.delay import BoundedDelay
-    from can_hil.sim.vehicle import corner_seeds
+    from can_hil.model.vehicle import corner_seeds
 
     sh = Shaper(H, 0.010, 0.050, seed=3, t0=100.0, guard=0.001)
     sent: dict[str, list[tuple[int, bytes]]] = {c: [] for c in fr.CORNERS}

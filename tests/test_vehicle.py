@@ -23,13 +23,14 @@ from can_hil.model.vehicle import (
     Suspension,
     Vehicle,
     arrays,
+    corner_seeds,
     energy,
     preset,
     rk4_step,
 )
 from can_hil.model.vehicle_setup import VehicleSetup, parse_vehicle, with_options
 from can_hil.sim.simulate import simulate
-from can_hil.sim.vehicle import corner_seeds, simulate_vehicle
+from can_hil.sim.vehicle import simulate_vehicle
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -64,9 +64,9 @@ def run(a: argparse.Namespace) -> int:
         h, tm, tM = c.network.h, c.network.tau_m, c.network.tau_M
         canbus, full = None, a.vehicle == "full"
         if a.scenario is not None:  # its bounds, and its bus model if delay = "canbus"
+            from can_hil.control.network import network_bounds
             from can_hil.model.network import CanBusConfig
             from can_hil.model.scenario import load
-            from can_hil.sim.simulate import network_bounds
 
             sc = load(a.scenario)
             h, tm, tM = network_bounds(sc, c)

@@ -125,8 +125,8 @@ def _run_full(a: argparse.Namespace, sc: Any) -> int:
 def _print_bus_analysis(sc: Any, c: Any) -> None:
     """The four corners' response-time analysis on the bus model, before the run."""
     from can_hil.control.busdelay import VehicleBusDelay
+    from can_hil.control.network import network_bounds
     from can_hil.model.network import CanBusConfig
-    from can_hil.sim.simulate import network_bounds
 
     law = VehicleBusDelay(sc.canbus or CanBusConfig(), *network_bounds(sc, c), seed=sc.seed)
     for line in law.lines():

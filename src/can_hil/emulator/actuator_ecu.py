@@ -132,7 +132,7 @@ class Loop:
     def __init__(
         self, sc: Scenario, ctrl: Controller, shm: str, law: str, corner: str | None
     ) -> None:
-        from can_hil.sim.simulate import network_bounds
+        from can_hil.control.network import network_bounds
 
         dt = sc.step_s
         self.corner, self.n, self.dt = corner, round(sc.duration_s / dt), dt

@@ -422,9 +422,9 @@ def _canbus_analysis(
     line per analysed sample frame (the full vehicle: one per corner)."""
     if sc.delay != "canbus":
         return None
+    from can_hil.control.network import network_bounds
     from can_hil.emulator.canbus_shaper import analyse
     from can_hil.model.network import CanBusConfig
-    from can_hil.sim.simulate import network_bounds
 
     h, tau_m, tau_M = network_bounds(sc, ctrl)
     law = analyse(sc.canbus or CanBusConfig(), h, tau_m, tau_M, sc.seed, secoc, full)
@@ -577,9 +577,10 @@ def replay_offline(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     trigger still sees tiny relative changes).  None when the run has no
     actuator or sensor record."""
     from can_hil.control.delay import DISTRIBUTIONS, ReplayDelay
+    from can_hil.control.network import network_bounds
     from can_hil.control.trigger import ReplayTrigger
     from can_hil.sim.metrics import rms
-    from can_hil.sim.simulate import network_bounds, simulate
+    from can_hil.sim.simulate import simulate
 
     p, sensors = out / "actuator.npz", sorted(out.glob("sensor-*.json"))
     if not p.exists() or not sensors:
@@ -631,10 +632,11 @@ def summarize(
     wall_s: float | None = None,
 ) -> dict:
     """summary.json: the simulate --json keys from the rig and the bus log, plus checks."""
+    from can_hil.control.network import network_bounds
     from can_hil.sim.metrics import rms, run_summary
     from can_hil.sim.metrics import summary as metrics_summary
     from can_hil.sim.plots import write_figures
-    from can_hil.sim.simulate import network_bounds, simulate
+    from can_hil.sim.simulate import simulate
 
     rig = dict(np.load(out / "rig.npz"))
     sensors = [json.loads(p.read_text()) for p in sorted(out.glob("sensor-*.json"))]

@@ -13,7 +13,7 @@ frame's requested and actual delay is logged.
 
 On the full vehicle it serves the four corners' SensorSample<c> frames alike,
 each corner with its own in-order BoundedDelay seeded as the offline full-car
-simulator seeds that corner (sim/vehicle.py corner_seeds), so the corners'
+simulator seeds that corner (model/vehicle.py corner_seeds), so the corners'
 delays are drawn as offline; frames leave in due order across corners.
 """
 
@@ -45,7 +45,7 @@ from can_hil.emulator.realtime import now, sleep_until, try_realtime
 
 # at import, before READY: imported at the first corner's frame it cost 30-50 ms and
 # delivered every corner's first sample late
-from can_hil.sim.vehicle import CORNERS, corner_seeds
+from can_hil.model.vehicle import CORNERS, corner_seeds
 
 GUARD_S = float(os.environ.get("CAN_HIL_SHAPER_GUARD_S", "0.001"))
 SEND_AHEAD_S = 0.0002  # wake this early and spin to the due time

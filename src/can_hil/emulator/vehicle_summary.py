@@ -21,8 +21,9 @@ from can_hil.can import buslog
 from can_hil.control.controller import Controller
 from can_hil.emulator import delivery, stallmon
 from can_hil.model.scenario import Scenario
+from can_hil.model.vehicle import CORNERS, corner_seeds
 from can_hil.sim.metrics import rms
-from can_hil.sim.vehicle import CORNERS, VehicleResult, corner_seeds, simulate_vehicle
+from can_hil.sim.vehicle import VehicleResult, simulate_vehicle
 from can_hil.sim.vehicle_metrics import (
     delay_stats,
     format_bus_load,
@@ -44,7 +45,7 @@ def summarize_vehicle(
     bus_desc: str = "",
     wall_s: float | None = None,
 ) -> dict[str, Any]:
-    from can_hil.sim.simulate import network_bounds
+    from can_hil.control.network import network_bounds
 
     assert sc.vehicle is not None
     rig = dict(np.load(out / "rig.npz"))

@@ -59,6 +59,13 @@ from can_hil.errors import InputError
 from can_hil.model.plant import G, QuarterCar
 
 CORNERS = ("FL", "FR", "RL", "RR")
+
+
+def corner_seeds(seed: int) -> list[int]:
+    """Delay seeds of the four corners, derived from the scenario seed."""
+    return [int(np.random.SeedSequence([seed, j]).generate_state(1)[0]) for j in range(4)]
+
+
 NQ = 7  # generalized coordinates
 
 

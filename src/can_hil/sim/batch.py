@@ -46,12 +46,12 @@ from can_hil.control.history import (
     ring_length,
     ring_slot,
 )
+from can_hil.control.network import network_bounds
 from can_hil.control.trigger import releases
 from can_hil.errors import InputError
 from can_hil.model.plant import G, discretize_plant
 from can_hil.model.scenario import Scenario
 from can_hil.sim.metrics import summary_values
-from can_hil.sim.simulate import network_bounds
 from can_hil.sim.wk import wk_discrete
 
 # steps whose exogenous inputs and states are held at once: about CHUNK_CELLS / B (in

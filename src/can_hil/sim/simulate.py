@@ -21,15 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from can_hil.control.busdelay import CanBusDelay
 from can_hil.control.controller import Controller
 from can_hil.control.delay import BoundedDelay
 from can_hil.control.dofc import discretize
 from can_hil.control.history import SampleHistory, ring_length
+from can_hil.control.network import delay_law, network_bounds
 from can_hil.control.runtime import ControllerRuntime
 from can_hil.control.trigger import EventTrigger
 from can_hil.errors import DivergenceError, InputError
-from can_hil.model.network import CanBusConfig
 from can_hil.model.plant import discretize_plant, normalized_tyre_load
 from can_hil.model.scenario import Scenario
 
@@ -86,21 +85,6 @@ class SimResult:
     @property
     def delay(self) -> np.ndarray:
         return self.arrival_time - self.release_time
-
-
-def network_bounds(sc: Scenario, ctrl: Controller) -> tuple[float, float, float]:
-    n = ctrl.network
-    tau_m = n.tau_m if sc.tau_m_s is None else float(sc.tau_m_s)
-    tau_M = n.tau_M if sc.tau_M_s is None else float(sc.tau_M_s)
-    return n.h, tau_m, tau_M
-
-
-def delay_law(sc: Scenario, h: float, tau_m: float, tau_M: float) -> BoundedDelay | CanBusDelay:
-    """The scenario's delay law: BoundedDelay, or the CAN bus model (delay = "canbus",
-    refused here with one line when its analysed worst case exceeds tau_M)."""
-    if sc.delay == "canbus":
-        return CanBusDelay(sc.canbus or CanBusConfig(), h, tau_m, tau_M, seed=sc.seed)
-    return BoundedDelay(tau_m, tau_M, seed=sc.seed, distribution=sc.delay)
 
 
 def simulate(

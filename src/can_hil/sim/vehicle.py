@@ -28,20 +28,25 @@ from can_hil.control.controller import Controller
 from can_hil.control.delay import BoundedDelay, arrival_steps, grid_bounds
 from can_hil.control.dofc import DiscreteDofc, discretize
 from can_hil.control.history import ring_length
+from can_hil.control.network import network_bounds
 from can_hil.control.runtime import DofcRuntime
 from can_hil.control.trigger import EventTrigger
 from can_hil.errors import DivergenceError, InputError
 from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import Scenario
 from can_hil.model.tracks import Tracks
-from can_hil.model.vehicle import CORNERS, NQ, Actuator, Vehicle, arrays, derivative, rk4_step
+from can_hil.model.vehicle import (
+    CORNERS,
+    NQ,
+    Actuator,
+    Vehicle,
+    arrays,
+    corner_seeds,
+    derivative,
+    rk4_step,
+)
 from can_hil.model.vehicle_setup import VehicleSetup
-from can_hil.sim.simulate import DIVERGED, network_bounds
-
-
-def corner_seeds(seed: int) -> list[int]:
-    """Delay seeds of the four corners, derived from the scenario seed."""
-    return [int(np.random.SeedSequence([seed, j]).generate_state(1)[0]) for j in range(4)]
+from can_hil.sim.simulate import DIVERGED
 
 
 @dataclass(frozen=True)

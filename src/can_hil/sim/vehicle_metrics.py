@@ -17,9 +17,10 @@ import numpy as np
 
 from can_hil.model.plant import ZMAX
 from can_hil.model.scenario import Scenario
+from can_hil.model.vehicle import CORNERS, corner_seeds
 from can_hil.model.vehicle_setup import format_params
 from can_hil.sim.metrics import rms, transmission_rate
-from can_hil.sim.vehicle import CORNERS, VehicleResult, corner_seeds
+from can_hil.sim.vehicle import VehicleResult
 
 
 def vehicle_summary(sc: Scenario, res: VehicleResult, seeds: list[int] | None = None):

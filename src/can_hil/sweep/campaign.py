@@ -67,8 +67,8 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 
 def run_batch(spec: SweepSpec, ctrl: Controller | None, start: int, end: int) -> dict[str, list]:
     """Runs start .. end - 1 of the campaign (one controller) as one batch: columns of rows."""
+    from can_hil.control.network import network_bounds
     from can_hil.sim.batch import simulate_batch
-    from can_hil.sim.simulate import network_bounds
 
     rows = [spec.run_inputs(r) for r in range(start, end)]
     scs = [spec.scenario(inp) for inp in rows]

@@ -231,7 +231,7 @@ def parse(d: dict[str, Any], source: str) -> SweepSpec:
 def validate(spec: SweepSpec) -> None:
     """Build one scenario per grid combination now, so no run fails mid-campaign."""
     from can_hil.control.delay import grid_bounds
-    from can_hil.sim.simulate import network_bounds
+    from can_hil.control.network import network_bounds
 
     ctrls = load_controllers(spec)
     for point in range(spec.points):
