@@ -6,8 +6,9 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from can_hil import __version__, commands
+from can_hil import commands
 from can_hil.errors import DivergenceError, InputError
+from can_hil.version import __version__
 
 
 def build_parser() -> argparse.ArgumentParser:
