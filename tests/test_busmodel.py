@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 
@@ -212,13 +209,9 @@ def _toml(tmp_path, net: str):
     return p
 
 
-def test_cli_refuses_the_config_in_one_line(tmp_path):
+def test_cli_refuses_the_config_in_one_line(tmp_path, run_cli):
     p = _toml(tmp_path, "base_latency_s = 0.0497")
-    r = subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", "simulate", "--scenario", str(p)],
-        capture_output=True,
-        text=True,
-    )
+    r = run_cli("simulate", "--scenario", str(p))
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "exceeds tau_M" in lines[0]

@@ -7,8 +7,6 @@ sim/vehicle.py); the response-time analysis runs per corner before the run.
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -192,13 +190,7 @@ def test_an_overloaded_full_car_is_refused_though_the_quarter_car_passes():
         VehicleBusDelay(CanBusConfig(bitrate=25e3, background_load=0.1), H, TAU_M, TAU_M_MAX)
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", *args], capture_output=True, text=True, timeout=120
-    )
-
-
-def test_cli_refuses_the_overloaded_full_car_in_one_line(tmp_path):
+def test_cli_refuses_the_overloaded_full_car_in_one_line(tmp_path, run_cli):
     p = tmp_path / "over.toml"
     p.write_text(
         Path(SCENARIO)
@@ -206,18 +198,18 @@ def test_cli_refuses_the_overloaded_full_car_in_one_line(tmp_path):
         .replace("# base_latency_s = 0.010", "base_latency_s = 0.048 #")
         .replace("duration_s = 10.0", "duration_s = 1.0")
     )
-    r = _cli("simulate", "--scenario", str(p), "--controller", "paper")
+    r = run_cli("simulate", "--scenario", str(p), "--controller", "paper")
     assert r.returncode == 2 and r.stdout == ""
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1, r.stderr
     assert "SensorSampleRR (0x088)" in lines[0] and "exceeds tau_M 50 ms" in lines[0]
     # the same file on the quarter car runs
-    r = _cli("simulate", "--scenario", str(p), "--controller", "paper", "--vehicle", "quarter")
+    r = run_cli("simulate", "--scenario", str(p), "--controller", "paper", "--vehicle", "quarter")
     assert r.returncode == 0, r.stderr
 
 
-def test_cli_prints_the_analysis_before_and_the_distribution_after(tmp_path):
-    r = _cli("simulate", "--scenario", SCENARIO, "--controller", "paper")
+def test_cli_prints_the_analysis_before_and_the_distribution_after(tmp_path, run_cli):
+    r = run_cli("simulate", "--scenario", SCENARIO, "--controller", "paper")
     assert r.returncode == 0, r.stderr
     err = r.stderr.strip().splitlines()
     assert len(err) == 4 and all("worst-case response" in ln for ln in err)

@@ -1,8 +1,6 @@
 """The command line: output contract and one-line errors for bad input."""
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -65,24 +63,18 @@ def test_scenario_file(tmp_path, capsys):
         (["--duration", "0"], "duration"),
     ],
 )
-def test_bad_input_one_line_error(args, needle):
-    p = subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", "simulate", *args], capture_output=True, text=True
-    )
+def test_bad_input_one_line_error(args, needle, run_cli):
+    p = run_cli("simulate", *args)
     assert p.returncode == 2
     err = p.stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("can-hil: error:") and needle in err[0]
     assert "Traceback" not in p.stderr
 
 
-def test_bad_scenario_values(tmp_path):
+def test_bad_scenario_values(tmp_path, run_cli):
     f = tmp_path / "bad.toml"
     f.write_text("[network]\ntau_m_s = 0.05\ntau_M_s = 0.01\n")
-    p = subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", "simulate", "--scenario", str(f)],
-        capture_output=True,
-        text=True,
-    )
+    p = run_cli("simulate", "--scenario", str(f))
     assert p.returncode == 2 and "tau_M" in p.stderr and "Traceback" not in p.stderr
 
 
