@@ -326,6 +326,97 @@ class _Certifier:
         return worst, wrho
 
 
+@dataclass
+class _Run:
+    """One certify() call: its settings, its certifier and what the stages found, so each
+    stage reads them by name (`certify` calls the stages in order)."""
+
+    ctrl: Controller
+    method: str
+    eps: float
+    lo: float
+    hi: float
+    grid: list[float]
+    dense_rhos: list[float]
+    c: _Certifier
+    affine: bool
+    dev: float
+    rtol: float
+    t_all: float
+    timing: dict[str, float] = field(default_factory=dict)
+    lb: dict[str, Any] = field(default_factory=dict)  # the H-inf lower bounds
+    sw: float = 1.0  # gamma scale of the preconditioned problem
+    g_lo_bar: float = 0.0  # the lower bound, preconditioned
+
+    def result(self, **kw: Any) -> CertResult:
+        """The CertResult: "not certified" defaults, overridden by kw."""
+        c, timing = self.c, self.timing
+        timing["total_s"] = time.perf_counter() - self.t_all
+        timing["solver_s"] = c.solve_time
+        base: dict[str, Any] = dict(
+            controller=self.ctrl.name,
+            certified=False,
+            gamma=None,
+            scope=SCOPE_NONE,
+            interval_certified=False,
+            method=self.method,
+            rho_checked=[],
+            rho_dense=0,
+            lmi_max_eig=None,
+            lmi_max_eig_grid=None,
+            pos_min_eig=None,
+            worst_margin=None,
+            lower_bounds={},
+            eps=self.eps,
+            Omega=None,
+            affine=self.affine,
+            affine_deviation=self.dev,
+            timing=timing,
+            n_solves=c.n_solves,
+            solver_iterations=c.iters,
+            rho_range=(self.lo, self.hi),
+        )
+        base.update(kw)
+        return CertResult(**base)
+
+    def finish(self, best: dict[str, Any], rhos: Sequence[float], msg: str = "") -> dict[str, Any]:
+        """A solved certificate re-checked: gamma in SI, the dense re-check over rho, the
+        trigger's Omega back in SI and the cross-check against the lower bound."""
+        c, lb = self.c, self.lb
+        vals = best["vals"]
+        gam = math.sqrt(best["g"]) / self.sw
+        t0 = time.perf_counter()
+        worst, wrho = c.dense(vals, best["g"], self.dense_rhos)
+        self.timing["dense_s"] = time.perf_counter() - t0
+        Om = None
+        if c.triggered:
+            Omb = vals["Om"] * np.eye(NY) if np.ndim(vals["Om"]) == 0 else vals["Om"]
+            Om = np.linalg.inv(c.pc.Ly).T @ Omb @ np.linalg.inv(c.pc.Ly)
+        cross = gam >= lb["const_delay"] * (1 - 1e-6)
+        notes = []
+        if not cross:
+            notes.append(
+                f"CROSS-CHECK FAILED: gamma {gam:.6g} below the constant-delay H-inf norm "
+                f"{lb['const_delay']:.6g}"
+            )
+        if lb["delay_free"] > gam:
+            notes.append(f"note: delay-free norm {lb['delay_free']:.6g} exceeds gamma")
+        return dict(
+            gamma=gam,
+            lmi_max_eig=worst,
+            dense_worst_rho=wrho,
+            lmi_max_eig_grid=max(best["maxeig"]),
+            pos_min_eig=best["mineig"],
+            worst_margin=best["worst"],
+            Omega=Om,
+            rho_checked=list(rhos),
+            rho_dense=len(self.dense_rhos),
+            values=vals,
+            cross_ok=cross,
+            msg=" ; ".join(notes + [msg]),
+        )
+
+
 def certify(
     ctrl: Controller,
     plant: QuarterCar | None = None,
@@ -365,8 +456,48 @@ def certify(
         when the re-check fails.
 
     Returns a CertResult; never raises for "not certified".
+
+    Stages: the settings checked (`_settings`); 1. stability with constant delays and
+    2. the H-inf lower bounds (`_necessary`); then the exact LMIs when the loop is affine
+    in rho or in one scheduled gain (`_exact`), else the grid with refinement
+    (`_on_grid`) and 3. the vertices only when the grid fails (`_at_vertices`).
     """
     t_all = time.perf_counter()
+    run, plant, tau_m, eta_M, Wz, ww = _settings(
+        ctrl, plant, h, tau_m, tau_M, eps, Omega, rho_grid, method, solver, n_dense, perf
+    )
+    run.rtol, run.t_all = rtol, t_all
+    # else affine in one scheduled gain g(rho)?  Then the two rho where g is extreme suffice
+    lo, hi = run.lo, run.hi
+    sched, _, sched_rhos = (False, 0.0, (lo, hi)) if run.affine else scheduled_extremes(ctrl, plant)
+    refused = _necessary(run, plant, tau_m, eta_M, Wz, ww)
+    if refused is not None:
+        return refused
+    t0 = time.perf_counter()
+    if run.affine or sched:
+        return _exact(run, [lo, hi] if run.affine else sorted(sched_rhos), t0)
+    done, best, rhos, msgs = _on_grid(run, refine, t0)
+    if done is not None:
+        return done
+    return _at_vertices(run, best, rhos, msgs, t0)
+
+
+def _settings(
+    ctrl: Controller,
+    plant: QuarterCar | None,
+    h: float | None,
+    tau_m: float | None,
+    tau_M: float | None,
+    eps: float | None,
+    Omega: np.ndarray | str | None,
+    rho_grid: int | Sequence[float],
+    method: str,
+    solver: str,
+    n_dense: int,
+    perf: tuple[np.ndarray, float] | None,
+) -> tuple[_Run, QuarterCar, float, float, np.ndarray | None, float]:
+    """certify()'s arguments checked (InputError naming the bad one) and defaulted from the
+    controller: (run, plant, tau_m (s), eta_M = h + tau_M (s), Wz, ww)."""
     solver = solver.upper()
     if solver not in ("CLARABEL", "IPM"):
         raise InputError("solver must be 'IPM' (structured, lmisolve.py) or 'CLARABEL'")
@@ -386,171 +517,138 @@ def certify(
     lo, hi = ctrl.rho_bounds
     grid = [round(r, 12) for r in _grid(rho_grid, lo, hi)]
     dense_rhos = sorted({round(float(r), 12) for r in np.linspace(lo, hi, n_dense)} | set(grid))
-    eta_M = h + tau_M
-    timing: dict[str, float] = {}
     c = _Certifier(ctrl, plant, h, tau_m, tau_M, eps, Omega, method, Wz, ww)
     c.solver = solver
     affine, dev = is_affine_in_rho(ctrl, plant)
-    # else affine in one scheduled gain g(rho)?  Then the two rho where g is extreme suffice
-    sched, _, sched_rhos = (False, 0.0, (lo, hi)) if affine else scheduled_extremes(ctrl, plant)
+    run = _Run(ctrl, method, eps, lo, hi, grid, dense_rhos, c, affine, dev, 0.0, 0.0)
+    return run, plant, tau_m, h + tau_M, Wz, ww
 
-    def result(**kw: Any) -> CertResult:
-        timing["total_s"] = time.perf_counter() - t_all
-        timing["solver_s"] = c.solve_time
-        base: dict[str, Any] = dict(
-            controller=ctrl.name,
-            certified=False,
-            gamma=None,
-            scope=SCOPE_NONE,
-            interval_certified=False,
-            method=method,
-            rho_checked=[],
-            rho_dense=0,
-            lmi_max_eig=None,
-            lmi_max_eig_grid=None,
-            pos_min_eig=None,
-            worst_margin=None,
-            lower_bounds={},
-            eps=eps,
-            Omega=None,
-            affine=affine,
-            affine_deviation=dev,
-            timing=timing,
-            n_solves=c.n_solves,
-            solver_iterations=c.iters,
-            rho_range=(lo, hi),
-        )
-        base.update(kw)
-        return CertResult(**base)
 
-    # 1. necessary condition: stable with the admissible constant delays, every rho
+def _necessary(
+    run: _Run,
+    plant: QuarterCar,
+    tau_m: float,
+    eta_M: float,
+    Wz: np.ndarray | None,
+    ww: float,
+) -> CertResult | None:
+    """1. The necessary condition: stable with the admissible constant delays at every rho
+    (else the refusal).  2. The independent H-inf lower bounds, which also precondition
+    the certifier.  None: go on."""
+    ctrl, lo, hi, timing = run.ctrl, run.lo, run.hi, run.timing
     t0 = time.perf_counter()
     stab_rhos = np.linspace(lo, hi, 41).tolist()
     ok, why = _stability_check(ctrl, plant, stab_rhos, [tau_m, eta_M * (1 - 1e-9)], Wz, ww)
     timing["stability_s"] = time.perf_counter() - t0
     if not ok:
-        return result(message="not certified: " + why, stable=False)
-    # 2. independent lower bounds
+        return run.result(message="not certified: " + why, stable=False)
     t0 = time.perf_counter()
     lb = _hinf_bounds(ctrl, plant, [lo, (lo + hi) / 2, hi], tau_m, eta_M, Wz, ww)
     timing["hinf_s"] = time.perf_counter() - t0
     g_lo = lb["const_delay"] or lb["delay_free"]
-    c.precond(g_lo)
-    sw = c.pc.sw
-    g_lo_bar = g_lo * sw
+    run.c.precond(g_lo)
+    run.lb, run.sw = lb, run.c.pc.sw
+    run.g_lo_bar = g_lo * run.sw
+    return None
 
-    def finish(best, rhos, scope, msg=""):
-        vals = best["vals"]
-        gam = math.sqrt(best["g"]) / sw
-        t0 = time.perf_counter()
-        worst, wrho = c.dense(vals, best["g"], dense_rhos)
-        timing["dense_s"] = time.perf_counter() - t0
-        Om = None
-        if c.triggered:
-            Omb = vals["Om"] * np.eye(NY) if np.ndim(vals["Om"]) == 0 else vals["Om"]
-            Om = np.linalg.inv(c.pc.Ly).T @ Omb @ np.linalg.inv(c.pc.Ly)
-        cross = gam >= lb["const_delay"] * (1 - 1e-6)
-        notes = []
-        if not cross:
-            notes.append(
-                f"CROSS-CHECK FAILED: gamma {gam:.6g} below the constant-delay H-inf norm "
-                f"{lb['const_delay']:.6g}"
-            )
-        if lb["delay_free"] > gam:
-            notes.append(f"note: delay-free norm {lb['delay_free']:.6g} exceeds gamma")
-        return dict(
-            gamma=gam,
-            lmi_max_eig=worst,
-            dense_worst_rho=wrho,
-            lmi_max_eig_grid=max(best["maxeig"]),
-            pos_min_eig=best["mineig"],
-            worst_margin=best["worst"],
-            Omega=Om,
-            rho_checked=list(rhos),
-            rho_dense=len(dense_rhos),
-            values=vals,
-            cross_ok=cross,
-            msg=" ; ".join(notes + [msg]),
-        )
 
-    t0 = time.perf_counter()
-    if affine or sched:
-        rhos = [lo, hi] if affine else sorted(sched_rhos)
-        scope = SCOPE_AFFINE if affine else SCOPE_SCHEDULED
-        what = "vertex" if affine else "extreme-gain"
-        best = c.solve(rhos, g_lo_bar, rtol)
-        timing["sdp_s"] = time.perf_counter() - t0
-        if best is None:
-            return result(
-                message=f"not certified: the {what} LMIs (loop affine in "
-                + ("rho" if affine else "the scheduled gain")
-                + ") are infeasible"
-            )
-        f = finish(best, rhos, scope)
-        ok = f["cross_ok"] and f["lmi_max_eig"] < 0
-        return result(
-            certified=ok,
-            interval_certified=ok,
-            scope=scope if ok else SCOPE_NONE,
-            lower_bounds=lb,
-            n_solves=c.n_solves,
-            solver_iterations=c.iters,
-            gamma_vertices=f["gamma"],
-            message=f["msg"]
-            or (
-                "closed loop affine in rho: vertex LMIs are exact"
-                if affine
-                else "closed loop affine in the scheduled gain g = rho s(rho): the LMIs at "
-                f"rho = {rhos[0]:.6g} and {rhos[1]:.6g} (g smallest and largest) are exact"
-            ),
-            **{k: f[k] for k in _FINISH_KEYS},
+def _exact(run: _Run, rhos: list[float], t0: float) -> CertResult:
+    """The loop affine in rho (or in one scheduled gain): the LMIs at the two ends (or at
+    the two rho where the gain is extreme) are a proof for the whole interval."""
+    c, affine = run.c, run.affine
+    scope = SCOPE_AFFINE if affine else SCOPE_SCHEDULED
+    what = "vertex" if affine else "extreme-gain"
+    best = c.solve(rhos, run.g_lo_bar, run.rtol)
+    run.timing["sdp_s"] = time.perf_counter() - t0
+    if best is None:
+        return run.result(
+            message=f"not certified: the {what} LMIs (loop affine in "
+            + ("rho" if affine else "the scheduled gain")
+            + ") are infeasible"
         )
-    rhos = list(grid)
-    msgs = []
+    f = run.finish(best, rhos)
+    ok = f["cross_ok"] and f["lmi_max_eig"] < 0
+    return run.result(
+        certified=ok,
+        interval_certified=ok,
+        scope=scope if ok else SCOPE_NONE,
+        lower_bounds=run.lb,
+        n_solves=c.n_solves,
+        solver_iterations=c.iters,
+        gamma_vertices=f["gamma"],
+        message=f["msg"]
+        or (
+            "closed loop affine in rho: vertex LMIs are exact"
+            if affine
+            else "closed loop affine in the scheduled gain g = rho s(rho): the LMIs at "
+            f"rho = {rhos[0]:.6g} and {rhos[1]:.6g} (g smallest and largest) are exact"
+        ),
+        **{k: f[k] for k in _FINISH_KEYS},
+    )
+
+
+def _on_grid(
+    run: _Run, refine: int, t0: float
+) -> tuple[CertResult | None, dict[str, Any] | None, list[float], list[str]]:
+    """One certificate on the rho grid, re-checked densely; the grid refined with the worst
+    dense rho up to `refine` times.  (result, _, _, _) when certified, else (None, the last
+    solution or None, the last grid, what failed)."""
+    c = run.c
+    rhos = list(run.grid)
+    msgs: list[str] = []
+    best = None
     for _ in range(refine + 1):
-        best = c.solve(rhos, g_lo_bar, rtol)
+        best = c.solve(rhos, run.g_lo_bar, run.rtol)
         if best is None:
             msgs.append(f"no common certificate on the grid of {len(rhos)} rho values")
             break
-        f = finish(best, rhos, "")
+        f = run.finish(best, rhos)
         if f["lmi_max_eig"] < 0 and f["cross_ok"]:
-            timing["sdp_s"] = time.perf_counter() - t0
-            return result(
+            run.timing["sdp_s"] = time.perf_counter() - t0
+            done = run.result(
                 certified=True,
                 interval_certified=True,
-                scope=scope_grid(len(rhos), len(dense_rhos)),
-                lower_bounds=lb,
+                scope=scope_grid(len(rhos), len(run.dense_rhos)),
+                lower_bounds=run.lb,
                 n_solves=c.n_solves,
                 solver_iterations=c.iters,
                 message=f["msg"],
                 **{kk: f[kk] for kk in _FINISH_KEYS},
             )
+            return done, best, rhos, msgs
         msgs.append(
             f"grid {len(rhos)}: dense re-check fails (max eig {f['lmi_max_eig']:.3g} at rho = "
             f"{f['dense_worst_rho']:.6g})"
         )
         rhos = sorted(set(rhos) | {float(f["dense_worst_rho"])})
-    # 3. fall back to the vertices only
-    rv = [lo, hi]
+    return None, best, rhos, msgs
+
+
+def _at_vertices(
+    run: _Run, best: dict[str, Any] | None, rhos: list[float], msgs: list[str], t0: float
+) -> CertResult:
+    """3. The grid failed: certify at the vertices only (no guarantee between them)."""
+    c = run.c
+    rv = [run.lo, run.hi]
     if len(rhos) == 2 and best is None:  # the grid WAS the vertices
         best = None
-    elif len(grid) == 2 and best is not None:
+    elif len(run.grid) == 2 and best is not None:
         pass  # the vertex solution is at hand (its dense re-check failed)
     else:
-        best = c.solve(rv, g_lo_bar, rtol)
-    timing["sdp_s"] = time.perf_counter() - t0
+        best = c.solve(rv, run.g_lo_bar, run.rtol)
+    run.timing["sdp_s"] = time.perf_counter() - t0
     if best is None:
-        return result(
-            lower_bounds=lb,
+        return run.result(
+            lower_bounds=run.lb,
             message="not certified: " + "; ".join(msgs + ["vertex LMIs infeasible"]),
         )
-    f = finish(best, rv, "")
+    f = run.finish(best, rv)
     ok = f["cross_ok"]
-    return result(
+    return run.result(
         certified=ok,
         interval_certified=False,
         scope=SCOPE_VERTICES if ok else SCOPE_NONE,
-        lower_bounds=lb,
+        lower_bounds=run.lb,
         n_solves=c.n_solves,
         solver_iterations=c.iters,
         gamma_vertices=f["gamma"],

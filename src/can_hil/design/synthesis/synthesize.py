@@ -169,23 +169,10 @@ def synthesize(
     """
     t_start = time.perf_counter()
     plant = QuarterCar() if plant is None else plant
-    solver = check_solver(solver)
-    rho_bounds = (float(rho_bounds[0]), float(rho_bounds[1]))
-    settings.check_design_inputs(rho_bounds, h, tau_m, tau_M, eps_min, time_triggered)
-    if not (isinstance(max_iter, int) and max_iter >= 1):
-        raise InputError(f"max_iter must be an integer >= 1, got {max_iter}")
+    solver, rho_bounds, trig = _check_inputs(
+        solver, rho_bounds, h, tau_m, tau_M, eps_min, time_triggered, max_iter
+    )
     say = progress or (lambda msg: None)
-    trig = not time_triggered
-    if trig and eps_min >= 1:
-        # the e row of Theorem 1 is -(1 - eps^2) Omega + (positive terms): never < 0
-        raise DesignError(
-            f"trigger constraint set infeasible: eps >= eps_min = {eps_min:g} >= 1 makes the "
-            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (with eps >= 1 the trigger may hold "
-            "a sample whose error is as large as the signal itself); lower eps_min below 1 (the "
-            "paper uses 0.5)",
-            "infeasible",
-            "trigger",
-        )
     lo, hi = rho_bounds
     vertices = [hi, lo] if fault_tolerant else [hi]
     sc = plant_scaling(plant)
@@ -235,12 +222,7 @@ def synthesize(
     gains_s, gains, worst, implied = _recover_checked(
         pm, sc.sy, sc.su, v, lmis, pos, vertices, tau_m, h + tau_M, trig
     )
-
-    eps = 1.0 / float(v["et"].value) if trig else 0.0
-    Om_si = None
-    if trig:
-        Oms = np.diag(1.0 / sc.sy) @ v["Om"].value @ np.diag(1.0 / sc.sy)
-        Om_si = (Oms + Oms.T) / 2
+    eps, Om_si = _trigger_si(v, sc.sy, trig)
     ctrl = Controller(
         name=name
         or ("ft" if fault_tolerant else "nft")
@@ -259,35 +241,10 @@ def synthesize(
         plant=plant.to_dict(),
     )
     check_trigger(ctrl.trigger.eps, ctrl.trigger.Omega, NY)
-
-    # (c) delay-free stability at the vertices and between them
-    pts = sorted({lo, hi, *(r for r in INTERIOR_RHO if lo <= r <= hi)})
-    stab = {f"{r:g}": float(delay_free_eigs(ctrl, plant, r).real.max()) for r in pts}
-    bad = {k: x for k, x in stab.items() if not x < 0}
-    if bad:
-        raise _check_failure(
-            "(c) delay-free closed loop unstable at rho = "
-            + ", ".join(f"{k} (max Re {x:.3g} 1/s)" for k, x in bad.items())
-        )
-
-    # (a) Theorem 1 re-certifies the recovered controller at the claimed gamma
-    # with shared Cf, Df the claim covers every rho in the bounds: certify on the grid
-    an_pts = pts if shared_output else None
-    say(f"  re-certifying with Theorem 1 at rho = {an_pts or vertices} ...")
-    an = analyze(
-        ctrl,
-        plant,
-        rho_points=an_pts,
-        solver=solver,
-        verbose=verbose,
-        gamma_claim=gamma * (1 + 1e-4),
-        progress=say,
+    pts, stab = _check_stable(ctrl, plant, lo, hi)
+    an = _recertify(
+        ctrl, plant, pts if shared_output else None, vertices, solver, verbose, gamma, say
     )
-    if not an.certified or an.gamma is None:
-        raise _check_failure(
-            f"(a) Theorem 1 does not certify the recovered controller at gamma = {gamma:.6g} "
-            f"({an.status}: {an.message or 'margin <= 0'})"
-        )
     total_time = time.perf_counter() - t_start
     used = {
         "plant": plant.to_dict(),
@@ -333,6 +290,7 @@ def synthesize(
         f"done: gamma = {gamma:.4f} (round 1 = Theorem 2 as printed: {claimed[0]:.4f}), "
         f"certified {an.gamma:.4f}, eps = {eps:g}, {total_time:.1f} s"
     )
+    assert an.gamma is not None  # _recertify refused otherwise
     return DesignResult(
         controller=ctrl,
         gamma=float(gamma),
@@ -361,6 +319,95 @@ def synthesize(
         settings=used,
         notes=notes,
     )
+
+
+def _check_inputs(
+    solver: str,
+    rho_bounds: tuple[float, float],
+    h: float,
+    tau_m: float,
+    tau_M: float,
+    eps_min: float,
+    time_triggered: bool,
+    max_iter: int,
+) -> tuple[str, tuple[float, float], bool]:
+    """synthesize()'s settings checked: (solver, rho_bounds as floats, event-triggered);
+    InputError / DesignError with one line naming what is wrong."""
+    solver = check_solver(solver)
+    rho_bounds = (float(rho_bounds[0]), float(rho_bounds[1]))
+    settings.check_design_inputs(rho_bounds, h, tau_m, tau_M, eps_min, time_triggered)
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise InputError(f"max_iter must be an integer >= 1, got {max_iter}")
+    trig = not time_triggered
+    if trig and eps_min >= 1:
+        # the e row of Theorem 1 is -(1 - eps^2) Omega + (positive terms): never < 0
+        raise DesignError(
+            f"trigger constraint set infeasible: eps >= eps_min = {eps_min:g} >= 1 makes the "
+            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (with eps >= 1 the trigger may hold "
+            "a sample whose error is as large as the signal itself); lower eps_min below 1 (the "
+            "paper uses 0.5)",
+            "infeasible",
+            "trigger",
+        )
+    return solver, rho_bounds, trig
+
+
+def _trigger_si(v: dict[str, Any], sy: np.ndarray, trig: bool) -> tuple[float, np.ndarray | None]:
+    """The trigger of the solution in SI: (eps (1), Omega (symmetric) or None if
+    time-triggered)."""
+    eps = 1.0 / float(v["et"].value) if trig else 0.0
+    Om_si = None
+    if trig:
+        Oms = np.diag(1.0 / sy) @ v["Om"].value @ np.diag(1.0 / sy)
+        Om_si = (Oms + Oms.T) / 2
+    return eps, Om_si
+
+
+def _check_stable(
+    ctrl: Controller, plant: QuarterCar, lo: float, hi: float
+) -> tuple[list[float], dict[str, float]]:
+    """(c) delay-free stability at the vertices and between them: (the rho points, max real
+    part (1/s) at each); DesignError naming the unstable points."""
+    pts = sorted({lo, hi, *(r for r in INTERIOR_RHO if lo <= r <= hi)})
+    stab = {f"{r:g}": float(delay_free_eigs(ctrl, plant, r).real.max()) for r in pts}
+    bad = {k: x for k, x in stab.items() if not x < 0}
+    if bad:
+        raise _check_failure(
+            "(c) delay-free closed loop unstable at rho = "
+            + ", ".join(f"{k} (max Re {x:.3g} 1/s)" for k, x in bad.items())
+        )
+    return pts, stab
+
+
+def _recertify(
+    ctrl: Controller,
+    plant: QuarterCar,
+    an_pts: list[float] | None,
+    vertices: list[float],
+    solver: str,
+    verbose: bool,
+    gamma: float,
+    say: Progress,
+) -> AnalysisResult:
+    """(a) Theorem 1 re-certifies the recovered controller at the claimed gamma; with shared
+    Cf, Df the claim covers every rho in the bounds, so an_pts is the grid (else None: the
+    vertices).  DesignError when it does not certify."""
+    say(f"  re-certifying with Theorem 1 at rho = {an_pts or vertices} ...")
+    an = analyze(
+        ctrl,
+        plant,
+        rho_points=an_pts,
+        solver=solver,
+        verbose=verbose,
+        gamma_claim=gamma * (1 + 1e-4),
+        progress=say,
+    )
+    if not an.certified or an.gamma is None:
+        raise _check_failure(
+            f"(a) Theorem 1 does not certify the recovered controller at gamma = {gamma:.6g} "
+            f"({an.status}: {an.message or 'margin <= 0'})"
+        )
+    return an
 
 
 @dataclass
