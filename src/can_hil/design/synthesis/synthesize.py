@@ -32,6 +32,7 @@ from can_hil.design.solver.sdp import (
     NY,
     DesignError,
     Progress,
+    Scaling,
     SolveInfo,
     check_solver,
     max_eig,
@@ -191,33 +192,15 @@ def synthesize(
         + (f", eps >= {eps_min:g}" if trig else "")
         + f", solver {solver}"
     )
-    r = _refine(
-        t2,
-        centers,
-        sc.sw,
-        solver,
-        verbose,
-        max_iter,
-        rtol,
-        say,
-        (rho_bounds, h, tau_m, tau_M, eps_min, trig),
-    )
-    history, claimed, solves, min_infos, notes = (
-        r.history,
-        r.claimed,
-        r.solves,
-        r.min_infos,
-        r.notes,
-    )
-    best = r.best
-    assert best is not None
-    v, lmis, pos, centers = best
-    final_info = min_infos[len(history) - 1]
+    where = (rho_bounds, h, tau_m, tau_M, eps_min, trig)
+    r = _refine(t2, centers, sc.sw, solver, verbose, max_iter, rtol, say, where)
+    assert r.best is not None
+    v, lmis, pos, centers = r.best
     # optimal only if every gamma minimization that was kept solved to full accuracy
     status = "optimal"
-    if any(status_word(i.status) != "optimal" for i in min_infos[: len(history)]):
+    if any(status_word(i.status) != "optimal" for i in r.min_infos[: len(r.history)]):
         status = "inaccurate"
-    gamma = claimed[-1]
+    gamma = r.claimed[-1]
 
     gains_s, gains, worst, implied = _recover_checked(
         pm, sc.sy, sc.su, v, lmis, pos, vertices, tau_m, h + tau_M, trig
@@ -229,15 +212,13 @@ def synthesize(
         + ("-shared" if shared_output else "")
         + ("-tt" if not trig else ""),
         vertices=tuple(
-            Vertex(float(r), *(np.asarray(g_, dtype=float) for g_ in gs))
-            for r, gs in zip(vertices, gains, strict=True)
+            Vertex(float(rho), *(np.asarray(g_, dtype=float) for g_ in gs))
+            for rho, gs in zip(vertices, gains, strict=True)
         ),
         rho_bounds=rho_bounds,
         trigger=Trigger(eps, Om_si if Om_si is not None else np.eye(NY)),  # None iff not trig
         network=Network(float(h), float(tau_m), float(tau_M)),
         gamma=float(gamma),
-        gamma_source="",
-        description="",
         plant=plant.to_dict(),
     )
     check_trigger(ctrl.trigger.eps, ctrl.trigger.Omega, NY)
@@ -246,7 +227,31 @@ def synthesize(
         ctrl, plant, pts if shared_output else None, vertices, solver, verbose, gamma, say
     )
     total_time = time.perf_counter() - t_start
-    used = {
+    used = _used(plant, vertices, where, fault_tolerant, shared_output, an, solver, sc)
+    ctrl = _recorded(ctrl, plant, kind, solver, r, status, gamma, an, used)
+    say(
+        f"done: gamma = {gamma:.4f} (round 1 = Theorem 2 as printed: {r.claimed[0]:.4f}), "
+        f"certified {an.gamma:.4f}, eps = {eps:g}, {total_time:.1f} s"
+    )
+    return _design_result(
+        ctrl, r, status, gamma, eps, Om_si, worst, implied, an, stab, used, total_time
+    )
+
+
+def _used(
+    plant: QuarterCar,
+    vertices: list[float],
+    where: tuple[tuple[float, float], float, float, float, float, bool],
+    fault_tolerant: bool,
+    shared_output: bool,
+    an: AnalysisResult,
+    solver: str,
+    sc: Scaling,
+) -> dict[str, Any]:
+    """The settings the design used (SI: s, N; the result's `settings`, the file's
+    "design" table)."""
+    rho_bounds, h, tau_m, tau_M, eps_min, trig = where
+    return {
         "plant": plant.to_dict(),
         "rho_bounds": list(rho_bounds),
         "vertices": vertices,
@@ -261,35 +266,26 @@ def synthesize(
         "solver": solver,
         "scaling": {"tx": sc.tx.tolist(), "su_N": sc.su, "sy": sc.sy.tolist()},
     }
-    src = (
-        f"can-hil design.synthesis: Theorem 2 ({len(history)} convex-concave rounds, "
-        f"{solver}); Theorem 1 certifies gamma <= {an.gamma:.6g}"
-    )
-    ctrl = Controller(
-        name=ctrl.name,
-        vertices=ctrl.vertices,
-        rho_bounds=ctrl.rho_bounds,
-        trigger=ctrl.trigger,
-        network=ctrl.network,
-        gamma=float(gamma),
-        gamma_source=src,
-        description=f"{kind} retarded DOFC designed with Theorem 2 of the paper (eqs. 37-48)",
-        plant=plant.to_dict(),
-        extra={
-            "design": {
-                "gamma_theorem2": claimed[0],
-                "gamma_theorem2_min": history[0],
-                "gamma_certified": an.gamma,
-                "history": history,
-                "status": status,
-                **used,
-            }
-        },
-    )
-    say(
-        f"done: gamma = {gamma:.4f} (round 1 = Theorem 2 as printed: {claimed[0]:.4f}), "
-        f"certified {an.gamma:.4f}, eps = {eps:g}, {total_time:.1f} s"
-    )
+
+
+def _design_result(
+    ctrl: Controller,
+    r: _Rounds,
+    status: str,
+    gamma: float,
+    eps: float,
+    Om_si: np.ndarray | None,
+    worst: float,
+    implied: list[float],
+    an: AnalysisResult,
+    stab: dict[str, float],
+    used: dict[str, Any],
+    total_time: float,
+) -> DesignResult:
+    """The DesignResult of a finished, re-certified design (the last kept round's solve
+    statistics, every solve's iterations and time summed)."""
+    history, claimed, solves = r.history, r.claimed, r.solves
+    final_info = r.min_infos[len(history) - 1]
     assert an.gamma is not None  # _recertify refused otherwise
     return DesignResult(
         controller=ctrl,
@@ -317,7 +313,48 @@ def synthesize(
         analysis=an,
         stability=stab,
         settings=used,
-        notes=notes,
+        notes=r.notes,
+    )
+
+
+def _recorded(
+    ctrl: Controller,
+    plant: QuarterCar,
+    kind: str,
+    solver: str,
+    r: _Rounds,
+    status: str,
+    gamma: float,
+    an: AnalysisResult,
+    used: dict[str, Any],
+) -> Controller:
+    """The designed controller with its record: the certificate's source line, the
+    description and the design's settings and rounds (the file's "design" table)."""
+    history, claimed = r.history, r.claimed
+    src = (
+        f"can-hil design.synthesis: Theorem 2 ({len(history)} convex-concave rounds, "
+        f"{solver}); Theorem 1 certifies gamma <= {an.gamma:.6g}"
+    )
+    return Controller(
+        name=ctrl.name,
+        vertices=ctrl.vertices,
+        rho_bounds=ctrl.rho_bounds,
+        trigger=ctrl.trigger,
+        network=ctrl.network,
+        gamma=float(gamma),
+        gamma_source=src,
+        description=f"{kind} retarded DOFC designed with Theorem 2 of the paper (eqs. 37-48)",
+        plant=plant.to_dict(),
+        extra={
+            "design": {
+                "gamma_theorem2": claimed[0],
+                "gamma_theorem2_min": history[0],
+                "gamma_certified": an.gamma,
+                "history": history,
+                "status": status,
+                **used,
+            }
+        },
     )
 
 
