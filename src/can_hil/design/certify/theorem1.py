@@ -10,7 +10,7 @@ last columns.  The derivation of every block is in docs/lmi.md.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -394,17 +394,7 @@ def analyze(
     """
     solver = check_solver(solver)
     say = progress or (lambda msg: None)
-    if plant is None:
-        plant = QuarterCar(**controller.plant) if controller.plant else QuarterCar()
-    net = controller.network if network is None else network
-    check_network(net.h, net.tau_m, net.tau_M)
-    eps = controller.trigger.eps if eps is None else float(eps)
-    if not (math.isfinite(eps) and 0 <= eps):
-        raise InputError(f"eps must be >= 0, got {eps}")
-    pts = [v.rho for v in controller.vertices] if rho_points is None else list(rho_points)
-    for r in pts:
-        if not (math.isfinite(r) and 0 <= r <= 1):
-            raise InputError(f"rho points must lie in [0, 1], got {r}")
+    plant, net, eps, pts = _analysis_inputs(controller, plant, network, eps, rho_points)
     t1 = Theorem1(controller, plant, eps, Omega, pts, net)
     eig_pts = eig_report_points(controller.rho_bounds)
     eigs = {f"{r:g}": list(delay_free_eigs(controller, plant, r)) for r in eig_pts}
@@ -418,20 +408,10 @@ def analyze(
             {}, {}, None, eigs, stable, solve, msg, n_solves,
         )  # fmt: skip
 
-    # A constant delay tau_m with every sample sent (e = 0) is admissible for
-    # Theorem 1, so its stability is necessary and its H-infinity norm is a
-    # lower bound on any certified gamma: skip the SDPs when it is unstable.
-    g_lo = 0.0
-    for r in pts:
-        hn = closed_loop_hinf(closed_loop(controller, plant, r), net.tau_m or None)
-        if not hn["stable"]:
-            msg = (
-                f"Theorem 1 cannot hold for {name!r}: the closed loop at rho = {r:g} with the "
-                f"admissible constant delay tau_m = {net.tau_m} s is unstable "
-                f"(max Re {hn['max_real_part']:.4g} 1/s)"
-            )
-            return infeasible(msg, None, 0)
-        g_lo = max(g_lo, hn["hinf"])
+    # the constant delay tau_m is admissible: unstable there, skip the SDPs
+    g_lo, unstable = _constant_delay_bound(controller, plant, pts, net)
+    if unstable:
+        return infeasible(unstable, None, 0)
     say(f"  lower bound: H-infinity norm with constant delay tau_m: {g_lo:.6g} {GAMMA_UNIT_TXT}")
 
     def attempt(gamma: float) -> dict[str, Any]:
@@ -445,6 +425,104 @@ def analyze(
         )
         return out
 
+    best, best_gamma, g_min = _search(
+        t1, attempt, solves, solver, verbose, gamma_claim, rtol, g_lo, say
+    )
+    total = _total(solves, solver)
+    if best is None:
+        msg = (
+            f"Theorem 1 LMIs (21) not satisfiable for {name!r} at rho = {pts} with any gamma "
+            f"<= 1e6 (h = {net.h} s, tau in [{net.tau_m}, {net.tau_M}] s, eps = {eps}, "
+            f"Omega {t1.omega_mode})"
+        )
+        return infeasible(msg, total, len(solves))
+    assert best_gamma is not None  # set together with best
+    info = best["info"]
+    status = status_word(info.status)
+    certified = status == "optimal" and best["ok"]
+    if gamma_claim is not None:
+        certified = certified and best_gamma <= gamma_claim * (1 + CHECK_TOL)
+    total.status, total.solver_status = info.status, info.solver_status
+    total.primal_residual, total.dual_residual = info.primal_residual, info.dual_residual
+    msg = "" if status == "optimal" else f"final margin solve inaccurate ({info.solver_status})"
+    return AnalysisResult(
+        name,
+        status,
+        bool(certified),
+        float(best_gamma),
+        gamma_claim,
+        eps,
+        best["Omega"],
+        t1.omega_mode,
+        pts,
+        {"Phi": best["maxeig"]},
+        best["mineig"],
+        best["worst"],
+        eigs,
+        stable,
+        total,
+        msg,
+        len(solves),
+        g_min,
+    )
+
+
+def _analysis_inputs(
+    controller: Controller,
+    plant: QuarterCar | None,
+    network: Network | None,
+    eps: float | None,
+    rho_points: Sequence[float] | None,
+) -> tuple[QuarterCar, Network, float, list[float]]:
+    """analyze()'s inputs checked and defaulted from the controller: (plant, network,
+    eps (1), rho points); InputError naming a bad one."""
+    if plant is None:
+        plant = QuarterCar(**controller.plant) if controller.plant else QuarterCar()
+    net = controller.network if network is None else network
+    check_network(net.h, net.tau_m, net.tau_M)
+    eps = controller.trigger.eps if eps is None else float(eps)
+    if not (math.isfinite(eps) and 0 <= eps):
+        raise InputError(f"eps must be >= 0, got {eps}")
+    pts = [v.rho for v in controller.vertices] if rho_points is None else list(rho_points)
+    for r in pts:
+        if not (math.isfinite(r) and 0 <= r <= 1):
+            raise InputError(f"rho points must lie in [0, 1], got {r}")
+    return plant, net, eps, pts
+
+
+def _constant_delay_bound(
+    controller: Controller, plant: QuarterCar, pts: list[float], net: Network
+) -> tuple[float, str]:
+    """A constant delay tau_m with every sample sent (e = 0) is admissible for Theorem 1,
+    so its stability is necessary and its H-infinity norm is a lower bound on any
+    certified gamma: (the largest norm over pts, "") or (_, why it cannot hold)."""
+    g_lo = 0.0
+    for r in pts:
+        hn = closed_loop_hinf(closed_loop(controller, plant, r), net.tau_m or None)
+        if not hn["stable"]:
+            return g_lo, (
+                f"Theorem 1 cannot hold for {controller.name!r}: the closed loop at rho = {r:g} "
+                f"with the admissible constant delay tau_m = {net.tau_m} s is unstable "
+                f"(max Re {hn['max_real_part']:.4g} 1/s)"
+            )
+        g_lo = max(g_lo, hn["hinf"])
+    return g_lo, ""
+
+
+def _search(
+    t1: Theorem1,
+    attempt: Callable[[float], dict[str, Any]],
+    solves: list[SolveInfo],
+    solver: str,
+    verbose: bool,
+    gamma_claim: float | None,
+    rtol: float,
+    g_lo: float,
+    say: Progress,
+) -> tuple[dict[str, Any] | None, float | None, float | None]:
+    """The smallest gamma the margin problem accepts: the claim first (if any), then
+    gamma^2 minimized and a few back-offs above it, else bisection from a feasible upper
+    end.  (the accepted margin solve or None, its gamma, the minimized gamma or None)."""
     best: dict[str, Any] | None = None
     best_gamma: float | None = None
     g_min = None
@@ -491,7 +569,13 @@ def analyze(
                     best, best_gamma = out, mid
                 else:
                     lo = mid
-    total = SolveInfo(
+    return best, best_gamma, g_min
+
+
+def _total(solves: list[SolveInfo], solver: str) -> SolveInfo:
+    """One SolveInfo over every solve: the last one's status and sizes, iterations and
+    time summed."""
+    return SolveInfo(
         solver=solver,
         status=solves[-1].status,
         solver_status=solves[-1].solver_status,
@@ -503,40 +587,4 @@ def analyze(
         n_constraints=solves[-1].n_constraints,
         n_cone_rows=solves[-1].n_cone_rows,
         lmi_dims=solves[-1].lmi_dims,
-    )
-    if best is None:
-        msg = (
-            f"Theorem 1 LMIs (21) not satisfiable for {name!r} at rho = {pts} with any gamma "
-            f"<= 1e6 (h = {net.h} s, tau in [{net.tau_m}, {net.tau_M}] s, eps = {eps}, "
-            f"Omega {t1.omega_mode})"
-        )
-        return infeasible(msg, total, len(solves))
-    assert best_gamma is not None  # set together with best
-    info = best["info"]
-    status = status_word(info.status)
-    certified = status == "optimal" and best["ok"]
-    if gamma_claim is not None:
-        certified = certified and best_gamma <= gamma_claim * (1 + CHECK_TOL)
-    total.status, total.solver_status = info.status, info.solver_status
-    total.primal_residual, total.dual_residual = info.primal_residual, info.dual_residual
-    msg = "" if status == "optimal" else f"final margin solve inaccurate ({info.solver_status})"
-    return AnalysisResult(
-        name,
-        status,
-        bool(certified),
-        float(best_gamma),
-        gamma_claim,
-        eps,
-        best["Omega"],
-        t1.omega_mode,
-        pts,
-        {"Phi": best["maxeig"]},
-        best["mineig"],
-        best["worst"],
-        eigs,
-        stable,
-        total,
-        msg,
-        len(solves),
-        g_min,
     )
