@@ -161,6 +161,161 @@ def _signature(b: Any) -> tuple:
     return (b.N,) + tuple((name, L.shape, R.shape) for _, L, name, R in b.terms)
 
 
+def _inner(A: list[np.ndarray], B: list[np.ndarray]) -> float:
+    return float(sum(np.einsum("nij,nij->", a, b) for a, b in zip(A, B, strict=True)))
+
+
+def _fnorm(A: list[np.ndarray]) -> float:
+    return math.sqrt(sum(float(np.sum(a * a)) for a in A))
+
+
+def _maxstep(Xs: list[np.ndarray], dXs: list[np.ndarray]) -> float:
+    """The largest step a with every X + a dX still positive definite (inf: any)."""
+    a = np.inf
+    for Xb, dXb in zip(Xs, dXs, strict=True):
+        Lc = np.linalg.cholesky(Xb)
+        Li = np.linalg.inv(Lc)
+        W = Li @ dXb @ Li.transpose(0, 2, 1)
+        lam = np.linalg.eigvalsh((W + W.transpose(0, 2, 1)) / 2).min()
+        if lam < 0:
+            a = min(a, -1.0 / lam)
+    return a
+
+
+class _Ipm:
+    """The problem of one solve_lmis() call in its solver's terms: the blocks grouped by
+    structure, the maps of the variables and the operators Lop, Lop' and the Schur
+    complement."""
+
+    def __init__(self, X: Any, blocks: list[Any], q: np.ndarray) -> None:
+        import scipy.sparse as sps
+
+        groups: dict[tuple, list[Any]] = {}
+        for b in blocks:
+            groups.setdefault(_signature(b), []).append(b)
+        self.X, self.q = X, q
+        self.G = G = [_Group(bs, X) for bs in groups.values()]
+        self.m = X.n
+        self.maps = {
+            name: sps.csr_matrix(np.eye(1) if v.kind == "scalar" else _basis_map(v))
+            for name, v in X.v.items()
+        }
+        used = {name for g in G for _, _, name, _ in g.terms} | {name for g in G for name in g.D}
+        free = [name for name in X.v if name not in used]
+        if free:
+            raise ValueError(f"variables not used by any block: {free}")
+        self.C0 = [g.C0 for g in G]
+        self.ntot = sum(g.N * g.nb for g in G)
+
+    def to_vec(self, acc: dict[str, np.ndarray]) -> np.ndarray:
+        out = np.zeros(self.m)
+        for name, Gk in acc.items():
+            v = self.X.v[name]
+            out[v.off : v.off + v.size] += self.maps[name] @ np.asarray(Gk).reshape(-1)
+        return out
+
+    def lopT(self, Ys: list[np.ndarray]) -> np.ndarray:
+        acc: dict[str, np.ndarray] = {}
+        for g, Y in zip(self.G, Ys, strict=True):
+            g.lopT((Y + Y.transpose(0, 2, 1)) / 2, acc)
+        return self.to_vec(acc)
+
+    def lop(self, x: np.ndarray) -> list[np.ndarray]:
+        return [g.lop(x, self.X) for g in self.G]
+
+    def start(self) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+        """SDPT3-like starting point (X, S, y)."""
+        G, b = self.G, -self.q
+        nrmb = float(np.linalg.norm(b))
+        Ns = [g.N for g in G]
+        nA = 1.0
+        for g in G:
+            for cs, Ls, _, Rs in g.terms:
+                nA = max(
+                    nA,
+                    float(np.abs(cs).max() * np.linalg.norm(Ls[0], 2) * np.linalg.norm(Rs[0], 2)),
+                )
+        xi = max(10.0, math.sqrt(max(Ns)), (1 + nrmb) / (1 + nA) * max(Ns))
+        nC = max(float(np.abs(g.C0).max()) for g in G)
+        eta = max(10.0, math.sqrt(max(Ns)), nA, min(nC, 1e3))
+        Xs = [xi * np.broadcast_to(np.eye(g.N), (g.nb, g.N, g.N)).copy() for g in G]
+        Ss = [eta * np.broadcast_to(np.eye(g.N), (g.nb, g.N, g.N)).copy() for g in G]
+        return Xs, Ss, np.zeros(self.m)
+
+    def schur(self, Xs: list[np.ndarray], Zs: list[np.ndarray]) -> Any:
+        """The Cholesky factor of the Schur complement M (HKM); LinAlgError or ValueError
+        when M is not positive definite."""
+        m, maps = self.m, self.maps
+        acc: dict[tuple[str, str], np.ndarray] = {}
+        for g, Xb, Zb in zip(self.G, Xs, Zs, strict=True):
+            g.schur(Xb, Zb, acc)
+        M = np.zeros((m, m))
+        for (v1, v2), Gk in acc.items():
+            a, bb = self.X.v[v1], self.X.v[v2]
+            blk = (maps[v2] @ (maps[v1] @ Gk).T).T
+            M[a.off : a.off + a.size, bb.off : bb.off + bb.size] += blk
+        M = (M + M.T) / 2
+        M += 1e-14 * np.trace(M) / m * np.eye(m)
+        return sla.cho_factor(M)
+
+    def direction(
+        self,
+        cf: Any,
+        Xs: list[np.ndarray],
+        Zs: list[np.ndarray],
+        Rd: list[np.ndarray],
+        sig_mu: float,
+        corr: tuple | None,
+    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray]]:
+        """The search direction (dy, dX, dS)."""
+        # M dy = -q + sig_mu Lop'(Z) - Lop'(X Rd Z) - Lop'(dXa dSa Z)
+        Ys = [sig_mu * Z - Xb @ R @ Z for Z, Xb, R in zip(Zs, Xs, Rd, strict=True)]
+        if corr is not None:
+            Ys = [
+                Yb - dXa @ dSa @ Z for Yb, dXa, dSa, Z in zip(Ys, corr[0], corr[1], Zs, strict=True)
+            ]
+        rhs = -self.q + self.lopT(Ys)
+        dy = sla.cho_solve(cf, rhs)
+        Ldy = self.lop(dy)
+        dS = [R + ld for R, ld in zip(Rd, Ldy, strict=True)]
+        dX = []
+        for k, (Z, Xb, dSb) in enumerate(zip(Zs, Xs, dS, strict=True)):
+            D = sig_mu * Z - Xb - Xb @ dSb @ Z
+            if corr is not None:
+                D = D - corr[0][k] @ corr[1][k] @ Z
+            dX.append((D + D.transpose(0, 2, 1)) / 2)
+        return dy, dX, dS
+
+    def step(
+        self,
+        cf: Any,
+        Xs: list[np.ndarray],
+        Ss: list[np.ndarray],
+        Zs: list[np.ndarray],
+        Rd: list[np.ndarray],
+        mu: float,
+    ) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray], float, float]:
+        """Mehrotra predictor-corrector: (dy, dX, dS, primal step, dual step)."""
+        ntot = self.ntot
+        # predictor
+        dy, dX, dS = self.direction(cf, Xs, Zs, Rd, 0.0, None)
+        ap = min(1.0, 0.98 * _maxstep(Xs, dX))
+        ad = min(1.0, 0.98 * _maxstep(Ss, dS))
+        mu_aff = (
+            _inner(
+                [Xb + ap * d for Xb, d in zip(Xs, dX, strict=True)],
+                [Sb + ad * d for Sb, d in zip(Ss, dS, strict=True)],
+            )
+            / ntot
+        )
+        sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3))
+        # corrector
+        dy, dX, dS = self.direction(cf, Xs, Zs, Rd, sigma * mu, (dX, dS))
+        ap = min(1.0, 0.98 * _maxstep(Xs, dX))
+        ad = min(1.0, 0.98 * _maxstep(Ss, dS))
+        return dy, dX, dS, ap, ad
+
+
 def solve_lmis(
     X: Any,
     blocks: list[Any],
@@ -172,88 +327,25 @@ def solve_lmis(
     """minimize q'x s.t. every block F_b(x) >= 0.  X: certify._Vars; blocks: certify._Lmi-like
     objects with N, C0, terms (sense ignored: every block is ">= 0")."""
     t0 = time.perf_counter()
-    groups: dict[tuple, list[Any]] = {}
-    for b in blocks:
-        groups.setdefault(_signature(b), []).append(b)
-    G = [_Group(bs, X) for bs in groups.values()]
-    m = X.n
-    import scipy.sparse as sps
-
-    maps = {
-        name: sps.csr_matrix(np.eye(1) if v.kind == "scalar" else _basis_map(v))
-        for name, v in X.v.items()
-    }
-    used = {name for g in G for _, _, name, _ in g.terms} | {name for g in G for name in g.D}
-    free = [name for name in X.v if name not in used]
-    if free:
-        raise ValueError(f"variables not used by any block: {free}")
-
-    def to_vec(acc: dict[str, np.ndarray]) -> np.ndarray:
-        out = np.zeros(m)
-        for name, Gk in acc.items():
-            v = X.v[name]
-            out[v.off : v.off + v.size] += maps[name] @ np.asarray(Gk).reshape(-1)
-        return out
-
-    def lopT(Ys: list[np.ndarray]) -> np.ndarray:
-        acc: dict[str, np.ndarray] = {}
-        for g, Y in zip(G, Ys, strict=True):
-            g.lopT((Y + Y.transpose(0, 2, 1)) / 2, acc)
-        return to_vec(acc)
-
-    def lop(x: np.ndarray) -> list[np.ndarray]:
-        return [g.lop(x, X) for g in G]
-
-    def inner(A: list[np.ndarray], B: list[np.ndarray]) -> float:
-        return float(sum(np.einsum("nij,nij->", a, b) for a, b in zip(A, B, strict=True)))
-
-    def fnorm(A: list[np.ndarray]) -> float:
-        return math.sqrt(sum(float(np.sum(a * a)) for a in A))
-
-    def maxstep(Xs: list[np.ndarray], dXs: list[np.ndarray]) -> float:
-        a = np.inf
-        for Xb, dXb in zip(Xs, dXs, strict=True):
-            Lc = np.linalg.cholesky(Xb)
-            Li = np.linalg.inv(Lc)
-            W = Li @ dXb @ Li.transpose(0, 2, 1)
-            lam = np.linalg.eigvalsh((W + W.transpose(0, 2, 1)) / 2).min()
-            if lam < 0:
-                a = min(a, -1.0 / lam)
-        return a
-
-    C0 = [g.C0 for g in G]
-    b = -q
-    nrmC = fnorm(C0)
+    P = _Ipm(X, blocks, q)
+    C0, b, ntot = P.C0, -q, P.ntot
+    nrmC = _fnorm(C0)
     nrmb = float(np.linalg.norm(b))
-    # SDPT3-like starting point
-    Ns = [g.N for g in G]
-    nA = 1.0
-    for g in G:
-        for cs, Ls, _, Rs in g.terms:
-            nA = max(
-                nA, float(np.abs(cs).max() * np.linalg.norm(Ls[0], 2) * np.linalg.norm(Rs[0], 2))
-            )
-    xi = max(10.0, math.sqrt(max(Ns)), (1 + nrmb) / (1 + nA) * max(Ns))
-    nC = max(float(np.abs(g.C0).max()) for g in G)
-    eta = max(10.0, math.sqrt(max(Ns)), nA, min(nC, 1e3))
-    Xs = [xi * np.broadcast_to(np.eye(g.N), (g.nb, g.N, g.N)).copy() for g in G]
-    Ss = [eta * np.broadcast_to(np.eye(g.N), (g.nb, g.N, g.N)).copy() for g in G]
-    y = np.zeros(m)
-    ntot = sum(g.N * g.nb for g in G)
+    Xs, Ss, y = P.start()
     status = "MaxIter"
     it = 0
     best = None
     hist: list[float] = []
     for it in range(1, max_iter + 1):
-        Fy = lop(y)
+        Fy = P.lop(y)
         Rd = [c + f - s for c, f, s in zip(C0, Fy, Ss, strict=True)]  # C0 + Lop(y) - S
-        Rp = -q + lopT(Xs)  # b - A(X), A = -Lop'
-        mu = inner(Xs, Ss) / ntot
-        pobj = inner(C0, Xs)
+        Rp = -q + P.lopT(Xs)  # b - A(X), A = -Lop'
+        mu = _inner(Xs, Ss) / ntot
+        pobj = _inner(C0, Xs)
         dobj = float(b @ y)
         pinf = float(np.linalg.norm(Rp)) / (1 + nrmb)
-        dinf = fnorm(Rd) / (1 + nrmC)
-        gap = inner(Xs, Ss) / (1 + abs(pobj) + abs(dobj))
+        dinf = _fnorm(Rd) / (1 + nrmC)
+        gap = _inner(Xs, Ss) / (1 + abs(pobj) + abs(dobj))
         if verbose:
             print(
                 f"{it:3d} p {pobj: .6e} d {dobj: .6e} gap {gap:.1e} pinf {pinf:.1e} "
@@ -271,58 +363,12 @@ def solve_lmis(
         try:
             Zs = [np.linalg.inv(S) for S in Ss]
             Zs = [(Z + Z.transpose(0, 2, 1)) / 2 for Z in Zs]
-            acc: dict[tuple[str, str], np.ndarray] = {}
-            for g, Xb, Zb in zip(G, Xs, Zs, strict=True):
-                g.schur(Xb, Zb, acc)
-            M = np.zeros((m, m))
-            for (v1, v2), Gk in acc.items():
-                a, bb = X.v[v1], X.v[v2]
-                blk = (maps[v2] @ (maps[v1] @ Gk).T).T
-                M[a.off : a.off + a.size, bb.off : bb.off + bb.size] += blk
-            M = (M + M.T) / 2
-            M += 1e-14 * np.trace(M) / m * np.eye(m)
-            cf = sla.cho_factor(M)
+            cf = P.schur(Xs, Zs)
         except (np.linalg.LinAlgError, ValueError):
             status = "NumericalError"
             break
-
-        def direction(sig_mu: float, corr: tuple | None):
-            # M dy = -q + sig_mu Lop'(Z) - Lop'(X Rd Z) - Lop'(dXa dSa Z)
-            Ys = [sig_mu * Z - Xb @ R @ Z for Z, Xb, R in zip(Zs, Xs, Rd, strict=True)]
-            if corr is not None:
-                Ys = [
-                    Yb - dXa @ dSa @ Z
-                    for Yb, dXa, dSa, Z in zip(Ys, corr[0], corr[1], Zs, strict=True)
-                ]
-            rhs = -q + lopT(Ys)
-            dy = sla.cho_solve(cf, rhs)
-            Ldy = lop(dy)
-            dS = [R + ld for R, ld in zip(Rd, Ldy, strict=True)]
-            dX = []
-            for k, (Z, Xb, dSb) in enumerate(zip(Zs, Xs, dS, strict=True)):
-                D = sig_mu * Z - Xb - Xb @ dSb @ Z
-                if corr is not None:
-                    D = D - corr[0][k] @ corr[1][k] @ Z
-                dX.append((D + D.transpose(0, 2, 1)) / 2)
-            return dy, dX, dS
-
         try:
-            # predictor
-            dy, dX, dS = direction(0.0, None)
-            ap = min(1.0, 0.98 * maxstep(Xs, dX))
-            ad = min(1.0, 0.98 * maxstep(Ss, dS))
-            mu_aff = (
-                inner(
-                    [Xb + ap * d for Xb, d in zip(Xs, dX, strict=True)],
-                    [Sb + ad * d for Sb, d in zip(Ss, dS, strict=True)],
-                )
-                / ntot
-            )
-            sigma = min(1.0, max(0.0, (mu_aff / mu) ** 3))
-            # corrector
-            dy, dX, dS = direction(sigma * mu, (dX, dS))
-            ap = min(1.0, 0.98 * maxstep(Xs, dX))
-            ad = min(1.0, 0.98 * maxstep(Ss, dS))
+            dy, dX, dS, ap, ad = P.step(cf, Xs, Ss, Zs, Rd, mu)
         except np.linalg.LinAlgError:
             status = "NumericalError"
             break
