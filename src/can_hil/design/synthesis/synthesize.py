@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -482,25 +482,9 @@ def _refine(
     claimed: list[float] = []
     min_infos: list[SolveInfo] = []
     for it in range(1, max_iter + 1):
-        prob, v, lmis, pos = t2.build(centers)
-        info = solve_sdp(prob, solver, verbose)
+        info, st, gam, pos = _minimize_round(t2, centers, sw, solver, verbose, it, say)
         solves.append(info)
         min_infos.append(info)
-        st = status_word(info.status)
-        g = v["g"].value
-        ok_st = st in ("optimal", "inaccurate")
-        gam = None if g is None or not ok_st else math.sqrt(float(g)) / sw  # SI
-        say(
-            f"  round {it} minimize: {info.solver_status}, "
-            + ("gamma = n/a" if gam is None else f"gamma = {gam:.4f}")
-            + f", {info.iterations} it, {info.solve_time_s:.2f} s, "
-            f"res prim {info.primal_residual:.1e} dual {info.dual_residual:.1e}"
-        )
-        if it == 1:
-            say(
-                f"  problem: {info.n_variables} variables, {info.n_constraints} constraints, "
-                f"LMIs {info.lmi_dims}, {info.n_cone_rows} conic rows"
-            )
         if st not in ("optimal", "inaccurate") or gam is None:
             if it == 1:
                 raise diagnose_failure(
@@ -517,58 +501,12 @@ def _refine(
             )
         # back off and maximize the margin: a strictly feasible point to recover from.
         # The back-off grows until our own eigenvalue check accepts the point.
-        big = max(
-            float(np.abs(np.linalg.eigvalsh(np.atleast_2d(e.value))).max()) for e in pos.values()
+        good, gc, (vm, lmism, posm), tval, infom = _back_off(
+            t2, centers, gam, sw, pos, solver, verbose, it, say, solves
         )
-        good = False
-        for bo in BACKOFFS:
-            gc = gam * (1 + bo)
-            probm, vm, lmism, posm = t2.build(centers, gamma=gc * sw, bound=max(1e3, 10 * big))
-            infom = solve_sdp(probm, solver, verbose)
-            solves.append(infom)
-            tval = vm["t"].value
-            # accepted on our own eigenvalue check, not on the solver's word:
-            # "AlmostSolved" here only means t is not exactly maximal
-            good = tval is not None and float(tval) > 0 and margin_ok(lmism, posm)
-            say(
-                f"  round {it} margin at gamma = {gc:.4f} (+{bo:.1%}): {infom.solver_status}, t = "
-                + ("n/a" if tval is None else f"{float(tval):.2e}")
-                + f", {infom.iterations} it, {infom.solve_time_s:.2f} s"
-                + (", point verified" if good else ", rejected")
-            )
-            if good:
-                break
         if not good:
-            if it == 1 and tval is not None and float(tval) > 0:
-                raise DesignError(
-                    f"Theorem 2 LMIs (37): solver {solver} reports a margin t = {float(tval):.3g} "
-                    f"at gamma = {gc:.6g}, but the returned point violates the LMIs (our "
-                    f"eigenvalue check; {infom.solver_status}, residuals prim "
-                    f"{infom.primal_residual:.1e} dual {infom.dual_residual:.1e}): the solver is "
-                    "too inaccurate for this problem; use CLARABEL",
-                    "inaccurate",
-                    "theorem2",
-                )
             if it == 1:
-                tv = "n/a" if tval is None else f"{float(tval):.3g}"
-                pre = (
-                    f"the solver's optimum gamma = {gam:.6g} has no strictly feasible point "
-                    f"within +{BACKOFFS[-1]:.0%} (max margin t = {tv}, {infom.solver_status}), "
-                    "so the LMIs are (numerically) infeasible. "
-                )
-                raise diagnose_failure(
-                    "infeasible",
-                    info,
-                    t2,
-                    solver,
-                    rho_bounds,
-                    h,
-                    tau_m,
-                    tau_M,
-                    eps_min,
-                    trig,
-                    prefix=pre,
-                )
+                _refuse_round1(t2, info, infom, tval, gam, gc, solver, problem)
             notes.append(f"round {it}: no verified margin point: stopped")
             break
         if claimed and gc > claimed[-1]:
@@ -587,6 +525,109 @@ def _refine(
             notes.append("singular R~: refinement stopped")
             break
     return _Rounds(history, claimed, solves, min_infos, notes, best)
+
+
+def _minimize_round(
+    t2: Theorem2,
+    centers: Centers,
+    sw: float,
+    solver: str,
+    verbose: bool,
+    it: int,
+    say: Progress,
+) -> tuple[SolveInfo, str, float | None, dict[str, Any]]:
+    """Round `it`'s gamma minimization: (its solve, status word, gamma in SI or None, the
+    positivity constraints' expressions)."""
+    prob, v, lmis, pos = t2.build(centers)
+    info = solve_sdp(prob, solver, verbose)
+    st = status_word(info.status)
+    g = v["g"].value
+    ok_st = st in ("optimal", "inaccurate")
+    gam = None if g is None or not ok_st else math.sqrt(float(g)) / sw  # SI
+    say(
+        f"  round {it} minimize: {info.solver_status}, "
+        + ("gamma = n/a" if gam is None else f"gamma = {gam:.4f}")
+        + f", {info.iterations} it, {info.solve_time_s:.2f} s, "
+        f"res prim {info.primal_residual:.1e} dual {info.dual_residual:.1e}"
+    )
+    if it == 1:
+        say(
+            f"  problem: {info.n_variables} variables, {info.n_constraints} constraints, "
+            f"LMIs {info.lmi_dims}, {info.n_cone_rows} conic rows"
+        )
+    return info, st, gam, pos
+
+
+def _back_off(
+    t2: Theorem2,
+    centers: Centers,
+    gam: float,
+    sw: float,
+    pos: dict[str, Any],
+    solver: str,
+    verbose: bool,
+    it: int,
+    say: Progress,
+    solves: list[SolveInfo],
+) -> tuple[bool, float, tuple[dict[str, Any], list[Any], dict[str, Any]], Any, SolveInfo]:
+    """Back off from the minimized gamma and maximize the margin: a strictly feasible
+    point to recover from.  The back-off grows (BACKOFFS) until our own eigenvalue check
+    accepts the point.  (accepted, gamma tried last (SI), its (variables, LMIs,
+    positivity), its margin t or None, its solve); every solve appended to `solves`."""
+    big = max(float(np.abs(np.linalg.eigvalsh(np.atleast_2d(e.value))).max()) for e in pos.values())
+    good = False
+    for bo in BACKOFFS:
+        gc = gam * (1 + bo)
+        probm, vm, lmism, posm = t2.build(centers, gamma=gc * sw, bound=max(1e3, 10 * big))
+        infom = solve_sdp(probm, solver, verbose)
+        solves.append(infom)
+        tval = vm["t"].value
+        # accepted on our own eigenvalue check, not on the solver's word:
+        # "AlmostSolved" here only means t is not exactly maximal
+        good = tval is not None and float(tval) > 0 and margin_ok(lmism, posm)
+        say(
+            f"  round {it} margin at gamma = {gc:.4f} (+{bo:.1%}): {infom.solver_status}, t = "
+            + ("n/a" if tval is None else f"{float(tval):.2e}")
+            + f", {infom.iterations} it, {infom.solve_time_s:.2f} s"
+            + (", point verified" if good else ", rejected")
+        )
+        if good:
+            break
+    return good, gc, (vm, lmism, posm), tval, infom
+
+
+def _refuse_round1(
+    t2: Theorem2,
+    info: SolveInfo,
+    infom: SolveInfo,
+    tval: Any,
+    gam: float,
+    gc: float,
+    solver: str,
+    problem: tuple[tuple[float, float], float, float, float, float, bool],
+) -> NoReturn:
+    """Round 1 found no verified margin point: DesignError saying whether the solver was
+    too inaccurate (a margin it reports that our check rejects) or the LMIs infeasible."""
+    rho_bounds, h, tau_m, tau_M, eps_min, trig = problem
+    if tval is not None and float(tval) > 0:
+        raise DesignError(
+            f"Theorem 2 LMIs (37): solver {solver} reports a margin t = {float(tval):.3g} "
+            f"at gamma = {gc:.6g}, but the returned point violates the LMIs (our "
+            f"eigenvalue check; {infom.solver_status}, residuals prim "
+            f"{infom.primal_residual:.1e} dual {infom.dual_residual:.1e}): the solver is "
+            "too inaccurate for this problem; use CLARABEL",
+            "inaccurate",
+            "theorem2",
+        )
+    tv = "n/a" if tval is None else f"{float(tval):.3g}"
+    pre = (
+        f"the solver's optimum gamma = {gam:.6g} has no strictly feasible point "
+        f"within +{BACKOFFS[-1]:.0%} (max margin t = {tv}, {infom.solver_status}), "
+        "so the LMIs are (numerically) infeasible. "
+    )
+    raise diagnose_failure(
+        "infeasible", info, t2, solver, rho_bounds, h, tau_m, tau_M, eps_min, trig, prefix=pre
+    )
 
 
 def _recover_checked(
