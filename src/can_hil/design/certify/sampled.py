@@ -535,13 +535,7 @@ def certify_sampled(
     plant = plant or QuarterCar()
     say = progress or (lambda m: None)
     t0 = time.perf_counter()
-    lo, hi = ctrl.rho_bounds
-    if isinstance(rho_grid, int):
-        if rho_grid < 2:
-            raise InputError("the rho grid needs at least the two vertices")
-        rhos = [float(r) for r in np.linspace(lo, hi, rho_grid)]
-    else:
-        rhos = sorted({float(r) for r in rho_grid} | {lo, hi})
+    rhos = _rho_grid(ctrl, rho_grid)
     e = float(ctrl.trigger.eps if eps is None else eps)
     if not (math.isfinite(e) and e >= 0):
         raise InputError(f"eps must be >= 0, got {e}")
@@ -569,22 +563,63 @@ def certify_sampled(
                            len(trans), time.perf_counter() - t0, msg, done_p or [])  # fmt: skip
 
     if not pieces:
-        res = []
-        for i, r in enumerate(rhos):
-            c = certify_rho(ctrl, plant, r, e, None, dt)
-            res.append(c)
-            say(
-                f"  rho {r:.4g} ({i + 1}/{len(rhos)}): "
-                + (f"gamma {c.gamma:.4f}" if c.certified else f"not certified ({c.status})")
-                + ("" if c.max_eig is None else f", worst LMI eig {c.max_eig:.2e}")
-                + f" ({c.time_s:.0f} s)"
-            )
-            if not c.certified:
-                return result(False, "not certified", None, res, 0, None, None,
-                              f"no certificate at rho = {r:.6g} ({c.status})")  # fmt: skip
-        gam = max(c.gamma for c in res if c.gamma is not None)
-        scope = f"grid points only ({len(rhos)} constant rho, none between)"
-        return result(True, scope, gam, res, 0, None, None, "")
+        return _each_on_its_own(ctrl, plant, rhos, e, dt, say, result)
+    return _in_pieces(ctrl, plant, rhos, e, dt, dense, refine, gamma, say, result)
+
+
+def _rho_grid(ctrl: Controller, rho_grid: int | Sequence[float]) -> list[float]:
+    """The grid of certify_sampled: n equally spaced rho over the controller's bounds, or
+    the given values with both bounds added."""
+    lo, hi = ctrl.rho_bounds
+    if isinstance(rho_grid, int):
+        if rho_grid < 2:
+            raise InputError("the rho grid needs at least the two vertices")
+        return [float(r) for r in np.linspace(lo, hi, rho_grid)]
+    return sorted({float(r) for r in rho_grid} | {lo, hi})
+
+
+def _each_on_its_own(
+    ctrl: Controller,
+    plant: QuarterCar,
+    rhos: list[float],
+    e: float,
+    dt: float,
+    say: Callable[[str], None],
+    result: Callable[..., SampledCert],
+) -> SampledCert:
+    """Every grid rho certified on its own (minimum gamma): scope "grid points only"."""
+    res = []
+    for i, r in enumerate(rhos):
+        c = certify_rho(ctrl, plant, r, e, None, dt)
+        res.append(c)
+        say(
+            f"  rho {r:.4g} ({i + 1}/{len(rhos)}): "
+            + (f"gamma {c.gamma:.4f}" if c.certified else f"not certified ({c.status})")
+            + ("" if c.max_eig is None else f", worst LMI eig {c.max_eig:.2e}")
+            + f" ({c.time_s:.0f} s)"
+        )
+        if not c.certified:
+            return result(False, "not certified", None, res, 0, None, None,
+                          f"no certificate at rho = {r:.6g} ({c.status})")  # fmt: skip
+    gam = max(c.gamma for c in res if c.gamma is not None)
+    scope = f"grid points only ({len(rhos)} constant rho, none between)"
+    return result(True, scope, gam, res, 0, None, None, "")
+
+
+def _in_pieces(
+    ctrl: Controller,
+    plant: QuarterCar,
+    rhos: list[float],
+    e: float,
+    dt: float,
+    dense: int,
+    refine: int,
+    gamma: float | None,
+    say: Callable[[str], None],
+    result: Callable[..., SampledCert],
+) -> SampledCert:
+    """The range in pieces between the grid points, a piece that fails split in two (at
+    most `refine` times along any path); scope "interval (piecewise ...)"."""
     todo = [(rhos[i], rhos[i + 1], 0) for i in range(len(rhos) - 1)]
     done: list[RhoCert] = []
     done_pieces: list[dict[str, Any]] = []
