@@ -423,6 +423,29 @@ def _solve(ctrl, plant, sch, polys, modes, trans, eps, dt, N, dm, dM, glo, ghi, 
     Pv = {m: g0**2 * (Tinv[m[1]].T @ np.asarray(P[m].value) @ Tinv[m[1]]) for m in modes}
     lv = [g0**2 * float(max(x.value, 0.0)) / qn for x, qn in lams]
     gam = float(gamma)
+    worst = _proof_worst(polys, Ss, Pv, lv, gam, glo, ghi, g0)
+    minp = min(rel_min_eig(Pv[m]) for m in modes)
+    ok = worst < 0 and minp > 0
+    dworst, dr = -math.inf, None
+    if ok and len(rho_dense) > 0:
+        dworst, dr = _dense_worst(ctrl, plant, rho_dense, N, dm, dM, eps, dt, Pv, lv, gam, modes)
+        ok = dworst < 0
+    scope = f"gain piece [{glo:.4f}, {ghi:.4f}]" if ok else "not certified"
+    return out(
+        certified=ok, scope=scope, gamma=gam if ok else None, max_eig=worst, min_P=minp,
+        dense_rho=len(rho_dense) if worst < 0 else 0, dense_worst=None if dr is None else dworst,
+        dense_worst_rho=dr, status=st, P=Pv, lam=lv,
+        message="" if ok else ("proof LMIs fail the re-check" if worst >= 0 or minp <= 0
+                               else f"dense re-check fails at rho {dr:.4g}"),
+    )  # fmt: skip
+
+
+__all__ = ["IntervalCert", "Schedule", "certify_interval", "schedule", "step_loop_g"]
+
+
+def _proof_worst(polys, Ss, Pv, lv, gam, glo, ghi, g0) -> float:  # fmt: skip
+    """The proof LMIs of every transition re-checked in SI with numpy: the worst relative
+    max eigenvalue over the gain piece [glo, ghi] (< 0: the proof holds)."""
     worst = -math.inf
     it = iter(lv)
     for p, Sx in zip(polys, Ss, strict=True):
@@ -446,26 +469,18 @@ def _solve(ctrl, plant, sch, polys, modes, trans, eps, dt, N, dm, dM, glo, ghi, 
             G_si = g0**2 * (Sinv.T @ np.asarray(G.value) @ Sinv)
             X, d = _lifted_si(p, Pv, lam_v, gam, S_si, (G_si - G_si.T) / 2, glo, ghi)
             worst = max(worst, rel_max_eig(X, d))
-    minp = min(rel_min_eig(Pv[m]) for m in modes)
-    ok = worst < 0 and minp > 0
+    return worst
+
+
+def _dense_worst(ctrl, plant, rho_dense, N, dm, dM, eps, dt, Pv, lv, gam, modes):  # fmt: skip
+    """The storage function re-checked on the simulator's step at every rho of rho_dense:
+    (worst relative max eigenvalue, its rho)."""
     dworst, dr = -math.inf, None
-    if ok and len(rho_dense) > 0:
-        Oms = np.asarray(ctrl.trigger.Omega, float)
-        Oms = Oms / np.trace(Oms)
-        for r in rho_dense:
-            trs = transitions(step_loop(ctrl, plant, float(r), dt), N, dm, dM, eps, Oms)
-            w_ = recheck(trs, Pv, lv, gam, modes)[0]
-            if w_ > dworst:
-                dworst, dr = w_, float(r)
-        ok = dworst < 0
-    scope = f"gain piece [{glo:.4f}, {ghi:.4f}]" if ok else "not certified"
-    return out(
-        certified=ok, scope=scope, gamma=gam if ok else None, max_eig=worst, min_P=minp,
-        dense_rho=len(rho_dense) if worst < 0 else 0, dense_worst=None if dr is None else dworst,
-        dense_worst_rho=dr, status=st, P=Pv, lam=lv,
-        message="" if ok else ("proof LMIs fail the re-check" if worst >= 0 or minp <= 0
-                               else f"dense re-check fails at rho {dr:.4g}"),
-    )  # fmt: skip
-
-
-__all__ = ["IntervalCert", "Schedule", "certify_interval", "schedule", "step_loop_g"]
+    Oms = np.asarray(ctrl.trigger.Omega, float)
+    Oms = Oms / np.trace(Oms)
+    for r in rho_dense:
+        trs = transitions(step_loop(ctrl, plant, float(r), dt), N, dm, dM, eps, Oms)
+        w_ = recheck(trs, Pv, lv, gam, modes)[0]
+        if w_ > dworst:
+            dworst, dr = w_, float(r)
+    return dworst, dr
