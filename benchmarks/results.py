@@ -9,7 +9,7 @@ differs from what the product computes now beyond the tolerance of `differences`
 comparison tests/test_results_doc.py makes).
 
 Everything here is the offline simulator (sim/simulate.py, sim/vehicle.py) and the
-delay-limited optimum (design/ridelimit.py): no SDP solve and no emulator run.  The
+delay-limited optimum (design/synthesis/ridelimit.py): no SDP solve and no emulator run.  The
 tables reuse the code of `can-hil report` (sim/report.py, sim/vehicle_report.py) and
 of benchmarks/ride_table.py.  Certificates are not solved here: the comfort rows show
 the certificate their controller file records (written by the design run that made
@@ -276,7 +276,7 @@ def _ride(r: dict) -> list[str]:
         "",
         f"Passive a_w means: A40 {aw['A40']:.4f} m/s^2, C80 {aw['C80']:.4f} m/s^2.",
         "",
-        "The delay-limited physical optimum (`design/ridelimit.py`: knows the state "
+        "The delay-limited physical optimum (`design/synthesis/ridelimit.py`: knows the state "
         "h + tau_M = 70 ms late and predicts ideally, full-state Wk-LQR, |uf| clipped at "
         "3000 N; road seeds 0-2; a_w relative to passive):",
         "",
@@ -329,7 +329,7 @@ def results_md(r: dict) -> str:
         GENERATED,
         "",
         "Every figure on this page is computed by `python benchmarks/results.py` with the "
-        "offline simulator (`sim/simulate.py`, `sim/vehicle.py`) and `design/ridelimit.py`, "
+        "offline simulator (`sim/simulate.py`, `sim/vehicle.py`) and `design/synthesis/ridelimit.py`, "
         "from the built-in scenario unless stated:",
         "",
         f"    {bump.describe()}",

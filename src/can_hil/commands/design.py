@@ -1,9 +1,9 @@
 """`can-hil design`: comfort-weighted H2 design (default) or Theorem 2 synthesis.
 
-`--objective comfort` (default, `design/comfort.py`): Wk-weighted H2 controller,
+`--objective comfort` (default, `design/synthesis/comfort.py`): Wk-weighted H2 controller,
 reduced to 4 states, limits checked in simulation, then certified
-(`design/certify.py`); the file records the certificate's scope and gamma, or
-"not certified".  `--objective paper`: the paper's Theorem 2 (`design/synthesis.py`),
+(`design/certify/certificate.py`); the file records the certificate's scope and gamma, or
+"not certified".  `--objective paper`: the paper's Theorem 2 (`design/synthesis/synthesize.py`),
 so Table 2 stays reproducible.
 
 Progress goes to stderr; the result goes to stdout (text, or one JSON object with
@@ -16,17 +16,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from can_hil.commands.output import (
+    describe_certificate,
+    describe_interval,
+    describe_sampled,
+    err,
+    fmt_omega,
+)
 from can_hil.design import settings
 from can_hil.design.settings import GAMMA_UNIT
 from can_hil.model.plant import QuarterCar
 
-OMEGA_UNITS = (("s^4/m^2", "s^2/m^2"), ("s^2/m^2", "1/m^2"))  # y = [m/s^2, m]
 #: The design options as the library's messages should name them.
 OPTION_NAMES = {
     "h": "--h",
@@ -37,19 +42,6 @@ OPTION_NAMES = {
     "eps_min": "--eps-min",
     "time_triggered": "--time-triggered",
 }
-
-
-def err(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)
-
-
-def fmt_omega(Om: np.ndarray | None, eps: float = 1.0) -> str:
-    if Om is None:
-        return "n/a (time-triggered)" if eps == 0 else "n/a"
-    return (
-        f"[[{Om[0, 0]:.6g} {OMEGA_UNITS[0][0]}, {Om[0, 1]:.3g} {OMEGA_UNITS[0][1]}], "
-        f"[{Om[1, 0]:.3g} {OMEGA_UNITS[1][0]}, {Om[1, 1]:.6g} {OMEGA_UNITS[1][1]}]]"
-    )
 
 
 def _plant_args(p: argparse.ArgumentParser) -> None:
@@ -90,7 +82,8 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         "--weights",
         metavar="JSON",
         help='H2 weights as a JSON object, e.g. \'{"q_v": 150, "r": 1e-6}\' (keys and SI '
-        "units: design/comfort.py H2Weights; default: the certified default controller's)",
+        "units: design/synthesis/comfort.py H2Weights; default: the certified default "
+        "controller's)",
     )
     g.add_argument("--eps", type=float, default=0.3, help="trigger threshold (1, default 0.3)")
     g.add_argument(
@@ -116,14 +109,15 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         choices=("wirtinger", "jensen", "sampled", "none"),
         default="wirtinger",
         help="certificate run at the end (default wirtinger; sampled: the loop as it runs at "
-        "1 ms, design/sampled.py, minutes; none: record 'not certified')",
+        "1 ms, design/certify/sampled.py, minutes; none: record 'not certified')",
     )
     g.add_argument("--rho-grid", type=int, default=5, help="certificate rho grid (default 5)")
     g.add_argument(
         "--cert-gamma",
         type=float,
         help="sampled: certify this gamma ((m/s^2|m)/(m/s)) for every rho in the range at "
-        "once (exact, design/sampled_interval.py) instead of each --rho-grid point on its own",
+        "once (exact, design/certify/sampled_interval.py) instead of each --rho-grid point on "
+        "its own",
     )
     g.add_argument(
         "--cert-pieces",
@@ -178,7 +172,8 @@ def _plant(a: argparse.Namespace) -> QuarterCar:
 
 
 def run(a: argparse.Namespace) -> int:
-    from can_hil.design import sdp, synthesis
+    from can_hil.design.solver import sdp
+    from can_hil.design.synthesis import synthesize
 
     plant = _plant(a)
     settings.check_design_inputs(
@@ -194,7 +189,7 @@ def run(a: argparse.Namespace) -> int:
     if a.objective == "comfort":
         return _run_comfort(a, plant, say)
     try:
-        res = synthesis.synthesize(
+        res = synthesize.synthesize(
             plant,
             rho_bounds=(a.rho_min, a.rho_max),
             h=a.h,
@@ -264,10 +259,9 @@ def run(a: argparse.Namespace) -> int:
 def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
     from dataclasses import fields
 
-    from can_hil.commands.analyze import describe_certificate
     from can_hil.control.controller import Network
-    from can_hil.design import comfort
-    from can_hil.design.certify import certify
+    from can_hil.design.certify.certificate import certify
+    from can_hil.design.synthesis import comfort
     from can_hil.errors import InputError
 
     t0 = time.perf_counter()
@@ -347,10 +341,9 @@ def _run_comfort(a: argparse.Namespace, plant: QuarterCar, say: Any) -> int:
 def _finish_sampled(
     a: argparse.Namespace, ctrl: Any, log: dict[str, Any], t0: float, t_design: float, say: Any
 ) -> int:
-    """The comfort design's end with the sampled certificate (design/sampled.py)."""
+    """The comfort design's end with the sampled certificate (design/certify/sampled.py)."""
 
-    from can_hil.commands.analyze import describe_sampled
-    from can_hil.design.sampled import certify_sampled
+    from can_hil.design.certify.sampled import certify_sampled
 
     if a.cert_gamma is not None:
         return _finish_interval(a, ctrl, log, t0, t_design, say)
@@ -393,8 +386,7 @@ def _finish_interval(
 ) -> int:
     """The comfort design's end with the sampled certificate over the whole rho range."""
 
-    from can_hil.commands.analyze import describe_interval
-    from can_hil.design.sampled_interval import certify_interval
+    from can_hil.design.certify.sampled_interval import certify_interval
 
     say(f"certificate: sampled at 1 ms, every rho at once at gamma {a.cert_gamma:g} (minutes) ...")
     cert = certify_interval(ctrl, a.cert_gamma, pieces=a.cert_pieces, progress=say)

@@ -13,7 +13,7 @@ frame's requested and actual delay is logged.
 
 On the full vehicle it serves the four corners' SensorSample<c> frames alike,
 each corner with its own in-order BoundedDelay seeded as the offline full-car
-simulator seeds that corner (sim/vehicle.py corner_seeds), so the corners'
+simulator seeds that corner (model/vehicle.py corner_seeds), so the corners'
 delays are drawn as offline; frames leave in due order across corners.
 """
 
@@ -24,6 +24,7 @@ import csv
 import os
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -48,11 +49,10 @@ from can_hil.emulator.realtime import (
     timing_stats,
     try_realtime,
 )
-from can_hil.model.network import CanBusConfig
 
 # at import, before READY: imported at the first corner's frame it cost 30-50 ms and
 # delivered every corner's first sample late
-from can_hil.sim.vehicle import CORNERS, corner_seeds
+from can_hil.model.vehicle import CORNERS, corner_seeds
 
 GUARD_S = float(os.environ.get("CAN_HIL_SHAPER_GUARD_S", "0.001"))
 SEND_AHEAD_S = 0.0002  # wake this early and spin to the due time
@@ -180,9 +180,11 @@ def run_shaper(
     duration: float | None = None,
     time_base: str = "seq",
     distribution: str = "uniform",
-    canbus: CanBusConfig | None = None,
-    full: bool = False,
+    make: Callable[[float], Shaper] | None = None,
 ) -> int:
+    """The shaper process.  `make(t0)` builds the shaper once the run's time base t0 (s,
+    monotonic) is known (the caller picks the kind, e.g. the CAN bus model's); None: the
+    uniform or distribution-drawn Shaper."""
     clk = clock("shaper")
     now, sleep_until = clk.now, clk.sleep_until
     with clk.bus(open_bus()) as bus:
@@ -193,14 +195,10 @@ def run_shaper(
             t0, run_id = now(), 0
         rt_sched = not clk.virtual and try_realtime("shaper")
         sh: Shaper
-        if canbus is None:
+        if make is None:
             sh = Shaper(h, tau_m, tau_M, seed, t0, time_base, distribution=distribution)
         else:
-            from can_hil.emulator.canbus_shaper import CanBusShaper
-
-            sh = CanBusShaper(
-                h, tau_m, tau_M, seed, t0, canbus, secured.enabled(), time_base, full=full
-            )
+            sh = make(t0)
         rows: list[tuple[int, float, float, float, float, int]] = []
         end = None if duration is None else t0 + duration + tau_M + 0.5
         stopping = False

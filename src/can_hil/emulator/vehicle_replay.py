@@ -38,8 +38,8 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     from can_hil.model.vehicle import CORNERS, NQ, Actuator, arrays, derivative, rk4_step
     from can_hil.model.vehicle_setup import VehicleSetup
     from can_hil.sim.metrics import rms
-    from can_hil.sim.simulate import network_bounds
-    from can_hil.sim.vehicle import corner_seeds
+    from can_hil.control.network import network_bounds
+    from can_hil.model.vehicle import corner_seeds
 
     vs = sc.vehicle or VehicleSetup(model="full")
     p = vs.params

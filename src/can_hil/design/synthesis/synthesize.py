@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -23,14 +23,16 @@ from can_hil.control.controller import (
     check_trigger,
 )
 from can_hil.design import settings
+from can_hil.design.certify.theorem1 import AnalysisResult, analyze
 from can_hil.design.closed_loop import delay_free_eigs
-from can_hil.design.sdp import (
+from can_hil.design.solver.sdp import (
     BACKOFFS,
     INTERIOR_RHO,
     NX,
     NY,
     DesignError,
     Progress,
+    Scaling,
     SolveInfo,
     check_solver,
     max_eig,
@@ -38,8 +40,7 @@ from can_hil.design.sdp import (
     solve_sdp,
     status_word,
 )
-from can_hil.design.theorem1 import AnalysisResult, analyze
-from can_hil.design.theorem2 import (
+from can_hil.design.synthesis.theorem2 import (
     Centers,
     Theorem2,
     diagnose_failure,
@@ -169,23 +170,10 @@ def synthesize(
     """
     t_start = time.perf_counter()
     plant = QuarterCar() if plant is None else plant
-    solver = check_solver(solver)
-    rho_bounds = (float(rho_bounds[0]), float(rho_bounds[1]))
-    settings.check_design_inputs(rho_bounds, h, tau_m, tau_M, eps_min, time_triggered)
-    if not (isinstance(max_iter, int) and max_iter >= 1):
-        raise InputError(f"max_iter must be an integer >= 1, got {max_iter}")
+    solver, rho_bounds, trig = _check_inputs(
+        solver, rho_bounds, h, tau_m, tau_M, eps_min, time_triggered, max_iter
+    )
     say = progress or (lambda msg: None)
-    trig = not time_triggered
-    if trig and eps_min >= 1:
-        # the e row of Theorem 1 is -(1 - eps^2) Omega + (positive terms): never < 0
-        raise DesignError(
-            f"trigger constraint set infeasible: eps >= eps_min = {eps_min:g} >= 1 makes the "
-            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (with eps >= 1 the trigger may hold "
-            "a sample whose error is as large as the signal itself); lower eps_min below 1 (the "
-            "paper uses 0.5)",
-            "infeasible",
-            "trigger",
-        )
     lo, hi = rho_bounds
     vertices = [hi, lo] if fault_tolerant else [hi]
     sc = plant_scaling(plant)
@@ -204,92 +192,66 @@ def synthesize(
         + (f", eps >= {eps_min:g}" if trig else "")
         + f", solver {solver}"
     )
-    r = _refine(
-        t2,
-        centers,
-        sc.sw,
-        solver,
-        verbose,
-        max_iter,
-        rtol,
-        say,
-        (rho_bounds, h, tau_m, tau_M, eps_min, trig),
-    )
-    history, claimed, solves, min_infos, notes = (
-        r.history,
-        r.claimed,
-        r.solves,
-        r.min_infos,
-        r.notes,
-    )
-    best = r.best
-    assert best is not None
-    v, lmis, pos, centers = best
-    final_info = min_infos[len(history) - 1]
+    where = (rho_bounds, h, tau_m, tau_M, eps_min, trig)
+    r = _refine(t2, centers, sc.sw, solver, verbose, max_iter, rtol, say, where)
+    assert r.best is not None
+    v, lmis, pos, centers = r.best
     # optimal only if every gamma minimization that was kept solved to full accuracy
     status = "optimal"
-    if any(status_word(i.status) != "optimal" for i in min_infos[: len(history)]):
+    if any(status_word(i.status) != "optimal" for i in r.min_infos[: len(r.history)]):
         status = "inaccurate"
-    gamma = claimed[-1]
+    gamma = r.claimed[-1]
 
     gains_s, gains, worst, implied = _recover_checked(
         pm, sc.sy, sc.su, v, lmis, pos, vertices, tau_m, h + tau_M, trig
     )
-
-    eps = 1.0 / float(v["et"].value) if trig else 0.0
-    Om_si = None
-    if trig:
-        Oms = np.diag(1.0 / sc.sy) @ v["Om"].value @ np.diag(1.0 / sc.sy)
-        Om_si = (Oms + Oms.T) / 2
+    eps, Om_si = _trigger_si(v, sc.sy, trig)
     ctrl = Controller(
         name=name
         or ("ft" if fault_tolerant else "nft")
         + ("-shared" if shared_output else "")
         + ("-tt" if not trig else ""),
         vertices=tuple(
-            Vertex(float(r), *(np.asarray(g_, dtype=float) for g_ in gs))
-            for r, gs in zip(vertices, gains, strict=True)
+            Vertex(float(rho), *(np.asarray(g_, dtype=float) for g_ in gs))
+            for rho, gs in zip(vertices, gains, strict=True)
         ),
         rho_bounds=rho_bounds,
         trigger=Trigger(eps, Om_si if Om_si is not None else np.eye(NY)),  # None iff not trig
         network=Network(float(h), float(tau_m), float(tau_M)),
         gamma=float(gamma),
-        gamma_source="",
-        description="",
         plant=plant.to_dict(),
     )
     check_trigger(ctrl.trigger.eps, ctrl.trigger.Omega, NY)
-
-    # (c) delay-free stability at the vertices and between them
-    pts = sorted({lo, hi, *(r for r in INTERIOR_RHO if lo <= r <= hi)})
-    stab = {f"{r:g}": float(delay_free_eigs(ctrl, plant, r).real.max()) for r in pts}
-    bad = {k: x for k, x in stab.items() if not x < 0}
-    if bad:
-        raise _check_failure(
-            "(c) delay-free closed loop unstable at rho = "
-            + ", ".join(f"{k} (max Re {x:.3g} 1/s)" for k, x in bad.items())
-        )
-
-    # (a) Theorem 1 re-certifies the recovered controller at the claimed gamma
-    # with shared Cf, Df the claim covers every rho in the bounds: certify on the grid
-    an_pts = pts if shared_output else None
-    say(f"  re-certifying with Theorem 1 at rho = {an_pts or vertices} ...")
-    an = analyze(
-        ctrl,
-        plant,
-        rho_points=an_pts,
-        solver=solver,
-        verbose=verbose,
-        gamma_claim=gamma * (1 + 1e-4),
-        progress=say,
+    pts, stab = _check_stable(ctrl, plant, lo, hi)
+    an = _recertify(
+        ctrl, plant, pts if shared_output else None, vertices, solver, verbose, gamma, say
     )
-    if not an.certified or an.gamma is None:
-        raise _check_failure(
-            f"(a) Theorem 1 does not certify the recovered controller at gamma = {gamma:.6g} "
-            f"({an.status}: {an.message or 'margin <= 0'})"
-        )
     total_time = time.perf_counter() - t_start
-    used = {
+    used = _used(plant, vertices, where, fault_tolerant, shared_output, an, solver, sc)
+    ctrl = _recorded(ctrl, plant, kind, solver, r, status, gamma, an, used)
+    say(
+        f"done: gamma = {gamma:.4f} (round 1 = Theorem 2 as printed: {r.claimed[0]:.4f}), "
+        f"certified {an.gamma:.4f}, eps = {eps:g}, {total_time:.1f} s"
+    )
+    return _design_result(
+        ctrl, r, status, gamma, eps, Om_si, worst, implied, an, stab, used, total_time
+    )
+
+
+def _used(
+    plant: QuarterCar,
+    vertices: list[float],
+    where: tuple[tuple[float, float], float, float, float, float, bool],
+    fault_tolerant: bool,
+    shared_output: bool,
+    an: AnalysisResult,
+    solver: str,
+    sc: Scaling,
+) -> dict[str, Any]:
+    """The settings the design used (SI: s, N; the result's `settings`, the file's
+    "design" table)."""
+    rho_bounds, h, tau_m, tau_M, eps_min, trig = where
+    return {
         "plant": plant.to_dict(),
         "rho_bounds": list(rho_bounds),
         "vertices": vertices,
@@ -304,35 +266,27 @@ def synthesize(
         "solver": solver,
         "scaling": {"tx": sc.tx.tolist(), "su_N": sc.su, "sy": sc.sy.tolist()},
     }
-    src = (
-        f"can-hil design.synthesis: Theorem 2 ({len(history)} convex-concave rounds, "
-        f"{solver}); Theorem 1 certifies gamma <= {an.gamma:.6g}"
-    )
-    ctrl = Controller(
-        name=ctrl.name,
-        vertices=ctrl.vertices,
-        rho_bounds=ctrl.rho_bounds,
-        trigger=ctrl.trigger,
-        network=ctrl.network,
-        gamma=float(gamma),
-        gamma_source=src,
-        description=f"{kind} retarded DOFC designed with Theorem 2 of the paper (eqs. 37-48)",
-        plant=plant.to_dict(),
-        extra={
-            "design": {
-                "gamma_theorem2": claimed[0],
-                "gamma_theorem2_min": history[0],
-                "gamma_certified": an.gamma,
-                "history": history,
-                "status": status,
-                **used,
-            }
-        },
-    )
-    say(
-        f"done: gamma = {gamma:.4f} (round 1 = Theorem 2 as printed: {claimed[0]:.4f}), "
-        f"certified {an.gamma:.4f}, eps = {eps:g}, {total_time:.1f} s"
-    )
+
+
+def _design_result(
+    ctrl: Controller,
+    r: _Rounds,
+    status: str,
+    gamma: float,
+    eps: float,
+    Om_si: np.ndarray | None,
+    worst: float,
+    implied: list[float],
+    an: AnalysisResult,
+    stab: dict[str, float],
+    used: dict[str, Any],
+    total_time: float,
+) -> DesignResult:
+    """The DesignResult of a finished, re-certified design (the last kept round's solve
+    statistics, every solve's iterations and time summed)."""
+    history, claimed, solves = r.history, r.claimed, r.solves
+    final_info = r.min_infos[len(history) - 1]
+    assert an.gamma is not None  # _recertify refused otherwise
     return DesignResult(
         controller=ctrl,
         gamma=float(gamma),
@@ -359,8 +313,138 @@ def synthesize(
         analysis=an,
         stability=stab,
         settings=used,
-        notes=notes,
+        notes=r.notes,
     )
+
+
+def _recorded(
+    ctrl: Controller,
+    plant: QuarterCar,
+    kind: str,
+    solver: str,
+    r: _Rounds,
+    status: str,
+    gamma: float,
+    an: AnalysisResult,
+    used: dict[str, Any],
+) -> Controller:
+    """The designed controller with its record: the certificate's source line, the
+    description and the design's settings and rounds (the file's "design" table)."""
+    history, claimed = r.history, r.claimed
+    src = (
+        f"can-hil design.synthesis: Theorem 2 ({len(history)} convex-concave rounds, "
+        f"{solver}); Theorem 1 certifies gamma <= {an.gamma:.6g}"
+    )
+    return Controller(
+        name=ctrl.name,
+        vertices=ctrl.vertices,
+        rho_bounds=ctrl.rho_bounds,
+        trigger=ctrl.trigger,
+        network=ctrl.network,
+        gamma=float(gamma),
+        gamma_source=src,
+        description=f"{kind} retarded DOFC designed with Theorem 2 of the paper (eqs. 37-48)",
+        plant=plant.to_dict(),
+        extra={
+            "design": {
+                "gamma_theorem2": claimed[0],
+                "gamma_theorem2_min": history[0],
+                "gamma_certified": an.gamma,
+                "history": history,
+                "status": status,
+                **used,
+            }
+        },
+    )
+
+
+def _check_inputs(
+    solver: str,
+    rho_bounds: tuple[float, float],
+    h: float,
+    tau_m: float,
+    tau_M: float,
+    eps_min: float,
+    time_triggered: bool,
+    max_iter: int,
+) -> tuple[str, tuple[float, float], bool]:
+    """synthesize()'s settings checked: (solver, rho_bounds as floats, event-triggered);
+    InputError / DesignError with one line naming what is wrong."""
+    solver = check_solver(solver)
+    rho_bounds = (float(rho_bounds[0]), float(rho_bounds[1]))
+    settings.check_design_inputs(rho_bounds, h, tau_m, tau_M, eps_min, time_triggered)
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise InputError(f"max_iter must be an integer >= 1, got {max_iter}")
+    trig = not time_triggered
+    if trig and eps_min >= 1:
+        # the e row of Theorem 1 is -(1 - eps^2) Omega + (positive terms): never < 0
+        raise DesignError(
+            f"trigger constraint set infeasible: eps >= eps_min = {eps_min:g} >= 1 makes the "
+            "e-row of the LMIs -(1 - eps^2) Omega + ... >= 0 (with eps >= 1 the trigger may hold "
+            "a sample whose error is as large as the signal itself); lower eps_min below 1 (the "
+            "paper uses 0.5)",
+            "infeasible",
+            "trigger",
+        )
+    return solver, rho_bounds, trig
+
+
+def _trigger_si(v: dict[str, Any], sy: np.ndarray, trig: bool) -> tuple[float, np.ndarray | None]:
+    """The trigger of the solution in SI: (eps (1), Omega (symmetric) or None if
+    time-triggered)."""
+    eps = 1.0 / float(v["et"].value) if trig else 0.0
+    Om_si = None
+    if trig:
+        Oms = np.diag(1.0 / sy) @ v["Om"].value @ np.diag(1.0 / sy)
+        Om_si = (Oms + Oms.T) / 2
+    return eps, Om_si
+
+
+def _check_stable(
+    ctrl: Controller, plant: QuarterCar, lo: float, hi: float
+) -> tuple[list[float], dict[str, float]]:
+    """(c) delay-free stability at the vertices and between them: (the rho points, max real
+    part (1/s) at each); DesignError naming the unstable points."""
+    pts = sorted({lo, hi, *(r for r in INTERIOR_RHO if lo <= r <= hi)})
+    stab = {f"{r:g}": float(delay_free_eigs(ctrl, plant, r).real.max()) for r in pts}
+    bad = {k: x for k, x in stab.items() if not x < 0}
+    if bad:
+        raise _check_failure(
+            "(c) delay-free closed loop unstable at rho = "
+            + ", ".join(f"{k} (max Re {x:.3g} 1/s)" for k, x in bad.items())
+        )
+    return pts, stab
+
+
+def _recertify(
+    ctrl: Controller,
+    plant: QuarterCar,
+    an_pts: list[float] | None,
+    vertices: list[float],
+    solver: str,
+    verbose: bool,
+    gamma: float,
+    say: Progress,
+) -> AnalysisResult:
+    """(a) Theorem 1 re-certifies the recovered controller at the claimed gamma; with shared
+    Cf, Df the claim covers every rho in the bounds, so an_pts is the grid (else None: the
+    vertices).  DesignError when it does not certify."""
+    say(f"  re-certifying with Theorem 1 at rho = {an_pts or vertices} ...")
+    an = analyze(
+        ctrl,
+        plant,
+        rho_points=an_pts,
+        solver=solver,
+        verbose=verbose,
+        gamma_claim=gamma * (1 + 1e-4),
+        progress=say,
+    )
+    if not an.certified or an.gamma is None:
+        raise _check_failure(
+            f"(a) Theorem 1 does not certify the recovered controller at gamma = {gamma:.6g} "
+            f"({an.status}: {an.message or 'margin <= 0'})"
+        )
+    return an
 
 
 @dataclass
@@ -398,25 +482,9 @@ def _refine(
     claimed: list[float] = []
     min_infos: list[SolveInfo] = []
     for it in range(1, max_iter + 1):
-        prob, v, lmis, pos = t2.build(centers)
-        info = solve_sdp(prob, solver, verbose)
+        info, st, gam, pos = _minimize_round(t2, centers, sw, solver, verbose, it, say)
         solves.append(info)
         min_infos.append(info)
-        st = status_word(info.status)
-        g = v["g"].value
-        ok_st = st in ("optimal", "inaccurate")
-        gam = None if g is None or not ok_st else math.sqrt(float(g)) / sw  # SI
-        say(
-            f"  round {it} minimize: {info.solver_status}, "
-            + ("gamma = n/a" if gam is None else f"gamma = {gam:.4f}")
-            + f", {info.iterations} it, {info.solve_time_s:.2f} s, "
-            f"res prim {info.primal_residual:.1e} dual {info.dual_residual:.1e}"
-        )
-        if it == 1:
-            say(
-                f"  problem: {info.n_variables} variables, {info.n_constraints} constraints, "
-                f"LMIs {info.lmi_dims}, {info.n_cone_rows} conic rows"
-            )
         if st not in ("optimal", "inaccurate") or gam is None:
             if it == 1:
                 raise diagnose_failure(
@@ -433,58 +501,12 @@ def _refine(
             )
         # back off and maximize the margin: a strictly feasible point to recover from.
         # The back-off grows until our own eigenvalue check accepts the point.
-        big = max(
-            float(np.abs(np.linalg.eigvalsh(np.atleast_2d(e.value))).max()) for e in pos.values()
+        good, gc, (vm, lmism, posm), tval, infom = _back_off(
+            t2, centers, gam, sw, pos, solver, verbose, it, say, solves
         )
-        good = False
-        for bo in BACKOFFS:
-            gc = gam * (1 + bo)
-            probm, vm, lmism, posm = t2.build(centers, gamma=gc * sw, bound=max(1e3, 10 * big))
-            infom = solve_sdp(probm, solver, verbose)
-            solves.append(infom)
-            tval = vm["t"].value
-            # accepted on our own eigenvalue check, not on the solver's word:
-            # "AlmostSolved" here only means t is not exactly maximal
-            good = tval is not None and float(tval) > 0 and margin_ok(lmism, posm)
-            say(
-                f"  round {it} margin at gamma = {gc:.4f} (+{bo:.1%}): {infom.solver_status}, t = "
-                + ("n/a" if tval is None else f"{float(tval):.2e}")
-                + f", {infom.iterations} it, {infom.solve_time_s:.2f} s"
-                + (", point verified" if good else ", rejected")
-            )
-            if good:
-                break
         if not good:
-            if it == 1 and tval is not None and float(tval) > 0:
-                raise DesignError(
-                    f"Theorem 2 LMIs (37): solver {solver} reports a margin t = {float(tval):.3g} "
-                    f"at gamma = {gc:.6g}, but the returned point violates the LMIs (our "
-                    f"eigenvalue check; {infom.solver_status}, residuals prim "
-                    f"{infom.primal_residual:.1e} dual {infom.dual_residual:.1e}): the solver is "
-                    "too inaccurate for this problem; use CLARABEL",
-                    "inaccurate",
-                    "theorem2",
-                )
             if it == 1:
-                tv = "n/a" if tval is None else f"{float(tval):.3g}"
-                pre = (
-                    f"the solver's optimum gamma = {gam:.6g} has no strictly feasible point "
-                    f"within +{BACKOFFS[-1]:.0%} (max margin t = {tv}, {infom.solver_status}), "
-                    "so the LMIs are (numerically) infeasible. "
-                )
-                raise diagnose_failure(
-                    "infeasible",
-                    info,
-                    t2,
-                    solver,
-                    rho_bounds,
-                    h,
-                    tau_m,
-                    tau_M,
-                    eps_min,
-                    trig,
-                    prefix=pre,
-                )
+                _refuse_round1(t2, info, infom, tval, gam, gc, solver, problem)
             notes.append(f"round {it}: no verified margin point: stopped")
             break
         if claimed and gc > claimed[-1]:
@@ -503,6 +525,109 @@ def _refine(
             notes.append("singular R~: refinement stopped")
             break
     return _Rounds(history, claimed, solves, min_infos, notes, best)
+
+
+def _minimize_round(
+    t2: Theorem2,
+    centers: Centers,
+    sw: float,
+    solver: str,
+    verbose: bool,
+    it: int,
+    say: Progress,
+) -> tuple[SolveInfo, str, float | None, dict[str, Any]]:
+    """Round `it`'s gamma minimization: (its solve, status word, gamma in SI or None, the
+    positivity constraints' expressions)."""
+    prob, v, lmis, pos = t2.build(centers)
+    info = solve_sdp(prob, solver, verbose)
+    st = status_word(info.status)
+    g = v["g"].value
+    ok_st = st in ("optimal", "inaccurate")
+    gam = None if g is None or not ok_st else math.sqrt(float(g)) / sw  # SI
+    say(
+        f"  round {it} minimize: {info.solver_status}, "
+        + ("gamma = n/a" if gam is None else f"gamma = {gam:.4f}")
+        + f", {info.iterations} it, {info.solve_time_s:.2f} s, "
+        f"res prim {info.primal_residual:.1e} dual {info.dual_residual:.1e}"
+    )
+    if it == 1:
+        say(
+            f"  problem: {info.n_variables} variables, {info.n_constraints} constraints, "
+            f"LMIs {info.lmi_dims}, {info.n_cone_rows} conic rows"
+        )
+    return info, st, gam, pos
+
+
+def _back_off(
+    t2: Theorem2,
+    centers: Centers,
+    gam: float,
+    sw: float,
+    pos: dict[str, Any],
+    solver: str,
+    verbose: bool,
+    it: int,
+    say: Progress,
+    solves: list[SolveInfo],
+) -> tuple[bool, float, tuple[dict[str, Any], list[Any], dict[str, Any]], Any, SolveInfo]:
+    """Back off from the minimized gamma and maximize the margin: a strictly feasible
+    point to recover from.  The back-off grows (BACKOFFS) until our own eigenvalue check
+    accepts the point.  (accepted, gamma tried last (SI), its (variables, LMIs,
+    positivity), its margin t or None, its solve); every solve appended to `solves`."""
+    big = max(float(np.abs(np.linalg.eigvalsh(np.atleast_2d(e.value))).max()) for e in pos.values())
+    good = False
+    for bo in BACKOFFS:
+        gc = gam * (1 + bo)
+        probm, vm, lmism, posm = t2.build(centers, gamma=gc * sw, bound=max(1e3, 10 * big))
+        infom = solve_sdp(probm, solver, verbose)
+        solves.append(infom)
+        tval = vm["t"].value
+        # accepted on our own eigenvalue check, not on the solver's word:
+        # "AlmostSolved" here only means t is not exactly maximal
+        good = tval is not None and float(tval) > 0 and margin_ok(lmism, posm)
+        say(
+            f"  round {it} margin at gamma = {gc:.4f} (+{bo:.1%}): {infom.solver_status}, t = "
+            + ("n/a" if tval is None else f"{float(tval):.2e}")
+            + f", {infom.iterations} it, {infom.solve_time_s:.2f} s"
+            + (", point verified" if good else ", rejected")
+        )
+        if good:
+            break
+    return good, gc, (vm, lmism, posm), tval, infom
+
+
+def _refuse_round1(
+    t2: Theorem2,
+    info: SolveInfo,
+    infom: SolveInfo,
+    tval: Any,
+    gam: float,
+    gc: float,
+    solver: str,
+    problem: tuple[tuple[float, float], float, float, float, float, bool],
+) -> NoReturn:
+    """Round 1 found no verified margin point: DesignError saying whether the solver was
+    too inaccurate (a margin it reports that our check rejects) or the LMIs infeasible."""
+    rho_bounds, h, tau_m, tau_M, eps_min, trig = problem
+    if tval is not None and float(tval) > 0:
+        raise DesignError(
+            f"Theorem 2 LMIs (37): solver {solver} reports a margin t = {float(tval):.3g} "
+            f"at gamma = {gc:.6g}, but the returned point violates the LMIs (our "
+            f"eigenvalue check; {infom.solver_status}, residuals prim "
+            f"{infom.primal_residual:.1e} dual {infom.dual_residual:.1e}): the solver is "
+            "too inaccurate for this problem; use CLARABEL",
+            "inaccurate",
+            "theorem2",
+        )
+    tv = "n/a" if tval is None else f"{float(tval):.3g}"
+    pre = (
+        f"the solver's optimum gamma = {gam:.6g} has no strictly feasible point "
+        f"within +{BACKOFFS[-1]:.0%} (max margin t = {tv}, {infom.solver_status}), "
+        "so the LMIs are (numerically) infeasible. "
+    )
+    raise diagnose_failure(
+        "infeasible", info, t2, solver, rho_bounds, h, tau_m, tau_M, eps_min, trig, prefix=pre
+    )
 
 
 def _recover_checked(
