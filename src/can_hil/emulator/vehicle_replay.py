@@ -31,15 +31,22 @@ def replay_vehicle(sc: Scenario, ctrl: Controller, out: Path) -> dict[str, Any] 
     corner; None when a corner has no actuator or sensor record."""
     from can_hil.can import frames as fr
     from can_hil.control.delay import DISTRIBUTIONS, ReplayDelay
+    from can_hil.control.network import network_bounds
     from can_hil.control.trigger import ReplayTrigger
     from can_hil.emulator.actuator_ecu import RhoMeter
     from can_hil.firmware.runtime import make_runtime
     from can_hil.model.tracks import Tracks
-    from can_hil.model.vehicle import CORNERS, NQ, Actuator, arrays, derivative, rk4_step
+    from can_hil.model.vehicle import (
+        CORNERS,
+        NQ,
+        Actuator,
+        arrays,
+        corner_seeds,
+        derivative,
+        rk4_step,
+    )
     from can_hil.model.vehicle_setup import VehicleSetup
     from can_hil.sim.metrics import rms
-    from can_hil.control.network import network_bounds
-    from can_hil.model.vehicle import corner_seeds
 
     vs = sc.vehicle or VehicleSetup(model="full")
     p = vs.params
