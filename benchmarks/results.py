@@ -329,7 +329,8 @@ def results_md(r: dict) -> str:
         GENERATED,
         "",
         "Every figure on this page is computed by `python benchmarks/results.py` with the "
-        "offline simulator (`sim/simulate.py`, `sim/vehicle.py`) and `design/synthesis/ridelimit.py`, "
+        "offline simulator (`sim/simulate.py`, `sim/vehicle.py`) and "
+        "`design/synthesis/ridelimit.py`, "
         "from the built-in scenario unless stated:",
         "",
         f"    {bump.describe()}",

@@ -195,7 +195,6 @@ def main() -> int:
               f"{d['A40'][0]:.1f} ({d['A40'][1]:.1f}) | {d['C80'][0]:.1f} ({d['C80'][1]:.1f}) | "
               f"{d['C80_tyre']:.3f} | {scope} | {g} |", flush=True)  # fmt: skip
     if not a.no_limit:
-
         print("\nphysical limit (ideal prediction over 70 ms, full-state Wk-LQR, |uf| <= 3000 N "
               "saturated, road seeds 0-2):")  # fmt: skip
         print(

@@ -209,7 +209,7 @@ def test_common_certificate_on_a_grid_for_a_controller_scheduled_in_more_than_df
     assert r.lmi_max_eig < 0 and r.rho_dense >= 200
 
 
-def test_lk_chain_along_a_simulated_trajectory(affine_jensen: certify.CertResult) -> None:
+def test_lk_chain_along_a_simulated_trajectory(affine_jensen: certificate.CertResult) -> None:
     """Numerical check of the Wirtinger derivation (docs/comfort.md) on a simulated
     closed-loop trajectory with a time-varying delay and arbitrary e, w:
       (i)  dV/dt (finite differences of V computed by exact quadrature of the path)
