@@ -26,16 +26,16 @@ services:
   sensor:
     <<: *ecu
     depends_on: [rig]
-    command: ["ecu", "sensor", "--scenario", "bump", "--controller", "paper",
+    command: ["ecu", "sensor", "--scenario", "bump", "--controller", "comfort-sampled",
               "--shm", "canhil-io", "--out", "/runs"]
   shaper:
     <<: *ecu
-    command: ["ecu", "shaper", "--controller", "paper", "--seed", "0", "--duration", "10",
+    command: ["ecu", "shaper", "--controller", "comfort-sampled", "--seed", "0", "--duration", "10",
               "--out", "/runs"]
   actuator:
     <<: *ecu
     depends_on: [rig]
-    command: ["ecu", "actuator", "--scenario", "bump", "--controller", "paper",
+    command: ["ecu", "actuator", "--scenario", "bump", "--controller", "comfort-sampled",
               "--shm", "canhil-io", "--law", "numpy", "--out", "/runs"]
   bench:
     <<: *ecu

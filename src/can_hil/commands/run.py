@@ -9,7 +9,7 @@ from typing import Any
 
 from can_hil import jsonsafe
 from can_hil.commands.options import scenario_args, vehicle_args, vehicle_argv, vehicle_scenario
-from can_hil.control.controller import DEFAULT
+from can_hil.control.controller import DEFAULT, DEFAULT_FULL
 from can_hil.firmware.runtime import BACKENDS
 
 EPILOG = """\
@@ -33,6 +33,8 @@ def run(a: argparse.Namespace) -> int:
 
     budget = verdict.Budget.parse(a.rt_budget) if a.rt_budget else verdict.Budget()
     sc = vehicle_scenario(a)  # [vehicle] model = "full" or --vehicle full: the car
+    full = sc.vehicle is not None and sc.vehicle.model == "full"
+    a.controller = a.controller or ctl.default_for(full)
     c = ctl.load(a.controller)
     if c is None:
         raise InputError("the emulator needs a controller (passive has no network to emulate)")
@@ -99,9 +101,10 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
     scenario_args(p)
     p.add_argument(
         "--controller",
-        default=DEFAULT,
-        help=f"{DEFAULT} (default: the comfort design certified over the whole rho range by "
-        "the sampled certificate) | comfort | paper | passive | controller.json",
+        default=None,
+        help=f"{DEFAULT} (the default on the quarter car: the comfort design certified over "
+        f"the whole rho range by the sampled certificate; {DEFAULT_FULL} on the full vehicle) "
+        "| comfort | paper | passive | controller.json",
     )
     p.add_argument("--out", default="runs/latest", help="run folder (default runs/latest)")
     p.add_argument(

@@ -51,7 +51,8 @@ def run(a: argparse.Namespace) -> int:
 
         return _run_full(a, replace(sc, vehicle=vs))
     runs = []
-    ctrls = [(spec, ctl.load(spec)) for spec in a.controller or ["paper"]]  # all files first
+    # all files first
+    ctrls = [(spec, ctl.load(spec)) for spec in a.controller or [ctl.default_for(False)]]
     diverged = 0
     for spec, c in ctrls:
         name = spec if c is None else c.name
@@ -103,7 +104,7 @@ def _run_full(a: argparse.Namespace, sc: Any) -> int:
         from can_hil.errors import InputError
 
         raise InputError("--plot draws the quarter car's figures; not with --vehicle full")
-    ctrls = [(spec, ctl.load(spec)) for spec in a.controller or ["paper"]]
+    ctrls = [(spec, ctl.load(spec)) for spec in a.controller or [ctl.default_for(True)]]
     diverged = 0
     for spec, c in ctrls:
         name = spec if c is None else c.name
@@ -139,7 +140,8 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument(
         "--controller",
         action="append",
-        help="paper | passive | controller.json (repeat to compare)",
+        help="comfort-sampled (the default on the quarter car) | paper (the default on the "
+        "full vehicle) | comfort | passive | controller.json (repeat to compare)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per run on stdout")
     p.add_argument("--plot", metavar="DIR", help="write PNG figures like the paper's Figs. 4-9")

@@ -35,6 +35,17 @@ BUILTINS = ("paper", "comfort", "comfort-sampled", "passive")
 #: --cert-gamma 100` (the sampled certificate of the 1 ms loop, every rho).  `comfort`
 #: (controllers/comfort-slow.json) is the best one the Wirtinger certificate covers.
 DEFAULT = "comfort-sampled"
+#: The full vehicle's default (`--vehicle full`, `[vehicle] model = "full"`): `paper`.
+#: The comfort designs were made for the quarter car's parameters; on the 7-DOF car's
+#: corners `comfort-sampled` is unstable (scenarios/vehicle-bump-both.toml, seed 0: heave
+#: RMS 3.72 m/s^2 against passive 0.39 and paper 0.32).
+DEFAULT_FULL = "paper"
+
+
+def default_for(full: bool) -> str:
+    """The built-in controller a command uses when none is named: DEFAULT on the quarter
+    car, DEFAULT_FULL on the full vehicle."""
+    return DEFAULT_FULL if full else DEFAULT
 # Largest magnitude accepted in a controller matrix (the paper's gains stay below 1e4):
 # beyond it the product of two entries overflows double precision, so the numbers
 # become inf/NaN before any check of the loop could say why.
