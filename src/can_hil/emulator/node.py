@@ -9,6 +9,7 @@ started by hand therefore needs no shared clock other than the bus itself.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import sys
 import time
@@ -36,8 +37,26 @@ def ready(role: str) -> None:
     print(f"READY {role}", flush=True)
 
 
-def log(role: str, msg: str) -> None:
-    print(f"[{role}] {msg}", file=sys.stderr, flush=True)
+LOGGER = logging.getLogger("can_hil.emulator")
+
+
+def _handler() -> None:
+    """A node's diagnostics go to its stderr (logs/<role>.log) as "[role] message"; a
+    program that configures `can_hil.emulator` itself keeps its own handlers.  Level:
+    CAN_HIL_LOG_LEVEL (default INFO)."""
+    if LOGGER.handlers:
+        return
+    h = logging.StreamHandler(sys.stderr)
+    h.setFormatter(logging.Formatter("[%(role)s] %(message)s"))
+    LOGGER.addHandler(h)
+    LOGGER.setLevel(os.environ.get("CAN_HIL_LOG_LEVEL", "INFO").upper())
+    LOGGER.propagate = False
+
+
+def log(role: str, msg: str, level: int = logging.INFO) -> None:
+    """One diagnostic line of node `role` through logging (logger can_hil.emulator)."""
+    _handler()
+    LOGGER.log(level, msg, extra={"role": role})
 
 
 def run_control(d: fr.Decoded) -> fr.RunState | None:
