@@ -128,7 +128,7 @@ LIMIT_ROWS = (("A40", "A", 40.0, 1e-8), ("C80", "C", 80.0, 1e-6), ("C80", "C", 8
 def physical_limit(rows=LIMIT_ROWS):  # noqa: ANN001, ANN201
     """design/synthesis/ridelimit.py on road seeds 0-2: H2 formula % and time-domain % (mean) of
     a_w vs passive, the worst |uf| (N), deflection (mm) and tyre load."""
-    from can_hil.design import ridelimit as L
+    from can_hil.design.synthesis import ridelimit as L
 
     lim = []
     for k, cls, v, rr in rows:

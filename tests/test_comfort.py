@@ -247,7 +247,7 @@ def test_time_triggered_r3_controller_is_reproduced_and_certified() -> None:
     print("design vs comfort-slow-r3-tt.json:", {k: f"{v:.2e}" for k, v in d.items()})
     assert not _failures(d), d
     # the design made here is certified over the interval too, at the same gamma
-    from can_hil.design.certify import certify
+    from can_hil.design.certify.certificate import certify
 
     cert = certify(c, rho_grid=5)
     assert cert.interval_certified and cert.gamma is not None, cert.scope
