@@ -120,8 +120,10 @@ class SampleHistory:
             return self._zero
         d = delayed_sample_index(self.i_k, self.k_arr, k, self.sps)
         slot = ring_slot(d, self.tags.size)
-        usable, missing = read_state(d, self.tags[slot], self.start_sample)
-        if usable:
+        # read_state() on Python scalars (this runs every step: no numpy scalar ops)
+        if d < self.start_sample:
+            return self._zero
+        if int(self.tags[slot]) == d:
             return self.states[slot]
-        self.missing += int(missing)
+        self.missing += 1
         return self._zero

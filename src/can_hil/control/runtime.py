@@ -6,6 +6,15 @@ controller step, enter_safe()/exit_safe() around a safe-state episode.  Two
 implementations: `DofcRuntime` (numpy, float64) and the generated C step
 behind ctypes (can_hil.firmware.runtime.CDofcRuntime); the factory that
 builds either is can_hil.firmware.runtime.make_runtime.
+
+DofcRuntime.step is one compiled call (can_hil.jit): the vertex blend and the
+matrix-vector product of the step on scalars.  The numpy formulation it
+replaces, kept as step_blend() (DiscreteDofc.blend, np.concatenate, two
+products), made ~10 small-array calls per step, ~45 us on a 2 GHz EPYC core
+and four times that for the full car's four corners every millisecond;
+the kernel does the same operations in the same order in a few microseconds
+(benchmarks/bench_nodes.py; tests/test_vehicle_kernel.py checks the two agree
+to rounding).
 """
 
 from __future__ import annotations
@@ -16,6 +25,7 @@ import numpy as np
 
 from can_hil.control.dofc import DiscreteDofc
 from can_hil.control.history import DEFAULT_HISTORY, SampleHistory
+from can_hil.jit import njit
 
 
 @runtime_checkable
@@ -44,6 +54,27 @@ class ControllerRuntime(Protocol):
     def exit_safe(self) -> None: ...
 
 
+@njit
+def _dofc_step(K, Df, w0, w1, xt, xd, yt):  # pragma: no cover - compiled
+    """(u, xt next) of DofcRuntime.step_blend: K(w) = w0 K[0] + w1 K[1] (nc, 2 nc + ny),
+    Df(w) likewise, u = Df(w) xt, xt next = K(w) [xt; xd; yt]."""
+    nc = xt.shape[0]
+    u = 0.0
+    for i in range(nc):
+        u += (w0 * Df[0, i] + w1 * Df[1, i]) * xt[i]
+    out = np.empty(nc)
+    for i in range(nc):
+        a = 0.0
+        for m in range(nc):
+            a += (w0 * K[0, i, m] + w1 * K[1, i, m]) * xt[m]
+        for m in range(nc):
+            a += (w0 * K[0, i, nc + m] + w1 * K[1, i, nc + m]) * xd[m]
+        for m in range(yt.shape[0]):
+            a += (w0 * K[0, i, 2 * nc + m] + w1 * K[1, i, 2 * nc + m]) * yt[m]
+        out[i] = a
+    return u, out
+
+
 class DofcRuntime:
     """The numpy controller at a fixed step: event-driven ZOH, history, DOFC.
 
@@ -59,6 +90,17 @@ class DofcRuntime:
         self.nc = dd.controller.nc
         self.sps = dd.steps_per_sample
         self.hist = SampleHistory(self.nc, dd.K.shape[2] - 2 * self.nc, self.sps, history)
+        # the compiled step's data, once: both vertices (one vertex: padded with a zero
+        # vertex of weight 0), and Controller.weights on floats (eq. 49: clip, a1)
+        ctrl = dd.controller
+        nv = dd.K.shape[0]
+        self._compiled = nv in (1, 2)
+        pad = 2 - nv if self._compiled else 0
+        self._K = np.ascontiguousarray(np.concatenate([dd.K, np.zeros((pad,) + dd.K.shape[1:])]))
+        self._D = np.ascontiguousarray(np.concatenate([dd.Df, np.zeros((pad,) + dd.Df.shape[1:])]))
+        self._lo, self._hi = (float(r) for r in ctrl.rho_bounds)
+        self._first_is_max = nv == 2 and ctrl.vertices[0].rho >= ctrl.vertices[1].rho
+        self._nv = nv
         self.reset()
 
     def reset(self) -> None:
@@ -100,8 +142,37 @@ class DofcRuntime:
         """Deliver packet (seq, y(seq h)) at the current step (the ZOH releases it at once)."""
         self.hist.deliver(seq, y, self.k)
 
+    def weights(self, rho: float) -> tuple[float, float]:
+        """Controller.weights(rho) of a one- or two-vertex DOFC as two floats (the
+        padded vertex of a one-vertex DOFC weighs 0)."""
+        if self._nv == 1:
+            return 1.0, 0.0
+        r = min(max(float(rho), self._lo), self._hi)
+        a1 = (r - self._lo) / (self._hi - self._lo)
+        return (a1, 1.0 - a1) if self._first_is_max else (1.0 - a1, a1)
+
     def step(self, rho: float) -> float:
         """Advance one step with the measured rho; returns u[k] (N) for [k dt, (k+1) dt)."""
+        if not self._compiled:
+            return self.step_blend(rho)
+        k, hist = self.k, self.hist
+        if k % self.sps == 0:  # a sampling instant: remember xt(i h)
+            hist.record(k // self.sps, self.xt)
+        self.k = k + 1
+        if self.safe:
+            return 0.0
+        if self._nv == 1:
+            w0, w1 = 1.0, 0.0
+        else:  # self.weights(rho), inline: this runs four times a millisecond
+            lo, hi = self._lo, self._hi
+            a1 = (min(max(float(rho), lo), hi) - lo) / (hi - lo)
+            w0, w1 = (a1, 1.0 - a1) if self._first_is_max else (1.0 - a1, a1)
+        u, self.xt = _dofc_step(self._K, self._D, w0, w1, self.xt, hist.delayed(k), hist.yt)
+        return u
+
+    def step_blend(self, rho: float) -> float:
+        """step() in numpy (DiscreteDofc.blend, then the products): the reference of the
+        compiled step, and the path of a DOFC with more than two vertices."""
         if self.k % self.sps == 0:  # a sampling instant: remember xt(i h)
             self.hist.record(self.k // self.sps, self.xt)
         if self.safe:

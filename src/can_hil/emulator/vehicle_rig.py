@@ -5,8 +5,9 @@ simulator (sim/vehicle.py) uses, stepped in the same order: at step k read
 each corner's command (rig I/O group of the corner), apply the actuator (lag,
 fault, saturation), publish each corner's y = [body vertical acceleration at
 the corner (m/s^2), suspension deflection (m)] with the applied force, then
-one RK4 step with the forces held.  Like the quarter-car rig (emulator/rig.py)
-it runs half a step after the controllers' step, and a corner's command older
+one RK4 step with the forces held (model/vehicle_kernel.py: the numbers of
+model/vehicle.py's numpy step, in a few microseconds).  Like the quarter-car
+rig (emulator/rig.py) it runs half a step after the controllers' step, and a corner's command older
 than STALE_STEPS is not applied (the power stage's watchdog: zero force).
 """
 
@@ -24,7 +25,8 @@ from can_hil.emulator.rig import STALE_STEPS
 from can_hil.emulator.rigio import RigIO
 from can_hil.model.scenario import Scenario
 from can_hil.model.tracks import Tracks
-from can_hil.model.vehicle import CORNERS, NQ, Actuator, arrays, derivative, rk4_step
+from can_hil.model.vehicle import CORNERS, NQ, arrays
+from can_hil.model.vehicle_kernel import VehicleKernel
 from can_hil.model.vehicle_setup import VehicleSetup
 
 
@@ -40,10 +42,12 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
     rho = np.stack(
         [np.asarray(f(t[:-1]), dtype=float) for f in vs.fault_profiles(sc.fault_spec)], 1
     )
-    act = Actuator(p, dt)
+    kern = VehicleKernel(p, P, dt)  # actuator + 7-DOF RK4, compiled; its lag state from rest
+    kern.warm()  # the compiled code loaded now, not in step 0
     ios = [RigIO(shm, corner=c) for c in CORNERS]
     s = np.zeros((n + 1, 2 * NQ))
     acc, cacc, ft = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 4))
+    defl = np.zeros((n, 4))
     u, uf = np.zeros((n, 4)), np.zeros((n, 4))
     late_cmd = np.zeros(4, dtype=int)
     for j, io in enumerate(ios):
@@ -61,15 +65,10 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
                 if kc < k - STALE_STEPS:
                     uj, late_cmd[j] = 0.0, late_cmd[j] + 1
                 u[k, j] = uj
-            uf[k] = act.apply(u[k], rho[k])
-            r0 = (zr_h[2 * k], w_h[2 * k])
-            k1, cacc[k], ft[k] = derivative(P, s[k], uf[k], *r0)
-            acc[k] = k1[NQ : NQ + 3]
-            d = P.T @ s[k, :3] - s[k, 3:NQ]
+            kern.observe(k, s, u, rho, zr_h, w_h, uf, cacc, ft, acc, defl)
             for j, io in enumerate(ios):
-                io.write_plant(k, k * dt, cacc[k, j], d[j], u[k, j], uf[k, j], rho[k, j])
-            rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
-            s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
+                io.write_plant(k, k * dt, cacc[k, j], defl[k, j], u[k, j], uf[k, j], rho[k, j])
+            kern.advance(k, s, uf, zr_h, w_h)
             if k % 100 == 0:  # the bench may abort the run
                 while (msg := bus.recv(timeout=0)) is not None:
                     if run_control(fr.decode(msg)) in (fr.RunState.STOP, fr.RunState.ABORT):

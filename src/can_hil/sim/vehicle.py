@@ -19,7 +19,7 @@ it to the trigger, then advance the plant one RK4 step with the force held.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,6 +35,7 @@ from can_hil.model.network import CanBusConfig
 from can_hil.model.scenario import Scenario
 from can_hil.model.tracks import Tracks
 from can_hil.model.vehicle import CORNERS, NQ, Actuator, Vehicle, arrays, derivative, rk4_step
+from can_hil.model.vehicle_kernel import VehicleKernel
 from can_hil.model.vehicle_setup import VehicleSetup
 from can_hil.sim.simulate import DIVERGED, network_bounds
 
@@ -44,32 +45,18 @@ def corner_seeds(seed: int) -> list[int]:
     return [int(np.random.SeedSequence([seed, j]).generate_state(1)[0]) for j in range(4)]
 
 
-@dataclass(frozen=True)
-class _SharedBlend(DiscreteDofc):
-    """The DOFC discretized once for the four corners, remembering its last blend: the
-    corners usually share rho at a step, so three of four blends are a lookup (the
-    numbers are the ones DiscreteDofc.blend computes)."""
-
-    memo: list = field(default_factory=list, compare=False)
-
-    def blend(self, rho: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        if np.ndim(rho) == 0 and self.memo and self.memo[0] == rho:
-            return self.memo[1]
-        out = super().blend(rho)
-        if np.ndim(rho) == 0:
-            self.memo[:] = [float(rho), out]
-        return out
-
-
 class _CornerLink:
     """Sensor -> trigger -> bounded in-order delay -> runtime, for one corner."""
 
-    def __init__(self, dd: DiscreteDofc, tau: tuple[float, float, float], sc, seed):
+    def __init__(
+        self, dd: DiscreteDofc, tau: tuple[float, float, float], sc, seed, compiled: bool = True
+    ):
         h, tau_m, tau_M = tau
         if tau_m < dd.dt:
             raise InputError("a full-vehicle run needs tau_m >= one step")
         ctrl = dd.controller
         self.rt = DofcRuntime(dd, history=ring_length(h, tau_M))
+        self.step_rt = self.rt.step if compiled else self.rt.step_blend
         self.trig = EventTrigger(ctrl.trigger.eps, ctrl.trigger.Omega)
         # delay = "canbus": the shared bus model decides (simulate_vehicle), not a draw
         self.delay = (
@@ -86,7 +73,7 @@ class _CornerLink:
         while self.pending and self.pending[0][0] <= k:
             _, i, y = self.pending.popleft()
             self.rt.on_sample(i, y)
-        return self.rt.step(rho)
+        return self.step_rt(rho)
 
     def sample(self, k: int, i: int, y: np.ndarray, dt: float) -> bool:
         """Offer sample i (step k) to the trigger; True when released."""
@@ -143,13 +130,17 @@ def simulate_vehicle(
     identical_road: bool = False,
     x0: np.ndarray | None = None,
     dt: float | None = None,
+    compiled: bool = True,
 ) -> VehicleResult:
     """Run scenario `sc` on the full vehicle, the same controller at every corner
     (None = passive).  setup: plant, tracks, per-corner faults (default: the
     scenario's [vehicle] table, else the default Vehicle); seeds: the four
     corners' delay seeds (default corner_seeds(sc.seed)); identical_road: the
     left road under all four wheels at once (no wheelbase delay, for the
-    quarter-car limit); x0: initial state (14,) (default rest)."""
+    quarter-car limit); x0: initial state (14,) (default rest); compiled: the
+    step's plant and controllers as compiled kernels (model/vehicle_kernel.py,
+    DofcRuntime.step), else in numpy (model/vehicle.py derivative, rk4_step,
+    Actuator; DofcRuntime.step_blend), the reference they are tested against."""
     vs = setup if setup is not None else (sc.vehicle or VehicleSetup(model="full"))
     p = vs.params
     P = arrays(p)
@@ -172,9 +163,8 @@ def simulate_vehicle(
         seeds = corner_seeds(sc.seed) if seeds is None else list(seeds)
         if len(seeds) != 4:
             raise InputError(f"a full vehicle needs 4 delay seeds, got {len(seeds)}")
-        d0 = discretize(ctrl, dt)
-        dd = _SharedBlend(d0.controller, d0.dt, d0.K, d0.Df)
-        links = [_CornerLink(dd, tau, sc, sd) for sd in seeds]
+        dd = discretize(ctrl, dt)
+        links = [_CornerLink(dd, tau, sc, sd, compiled) for sd in seeds]
         sps = links[0].rt.sps
     bus: VehicleBusDelay | None = None
     if links and sc.delay == "canbus":  # refused here when a corner's worst case > tau_M
@@ -183,23 +173,38 @@ def simulate_vehicle(
         bounds = grid_bounds(tau[1], tau[2], dt)
         taus: list[list[tuple[int, float]]] = [[] for _ in CORNERS]
     act = Actuator(p, dt)
+    kern = VehicleKernel(p, P, dt, limit=DIVERGED) if compiled else None
     s = np.zeros((n + 1, 2 * NQ))
     if x0 is not None:
         s[0] = np.asarray(x0, dtype=float).reshape(2 * NQ)
     acc = np.zeros((n, 3))
-    cacc, ft = np.zeros((n, 4)), np.zeros((n, 4))
+    cacc, ft, dk = np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 4))
     u, uf = np.zeros((n, 4)), np.zeros((n, 4))
+    rho_rows = rho.tolist()  # Python floats: what each corner's runtime is fed
     limit = sc.duration_s - 1e-12
     with np.errstate(over="ignore", invalid="ignore"):
         for k in range(n):
             if links:
-                u[k] = [lk.step(k, float(rho[k, j])) for j, lk in enumerate(links)]
-            uf[k] = act.apply(u[k], rho[k])
-            r0 = (zr_h[2 * k], w_h[2 * k])
-            k1, cacc[k], ft[k] = derivative(P, s[k], uf[k], *r0)
-            acc[k] = k1[NQ : NQ + 3]
-            if links and k % sps == 0 and (k // sps) * h < limit:
+                rk = rho_rows[k]
+                u[k] = [lk.step(k, rk[j]) for j, lk in enumerate(links)]
+            if kern is not None:
+                ok = kern.step(k, s, u, rho, zr_h, w_h, uf, cacc, ft, acc, dk)
+                d = dk[k]
+            else:
+                uf[k] = act.apply(u[k], rho[k])
+                r0 = (zr_h[2 * k], w_h[2 * k])
+                k1, cacc[k], ft[k] = derivative(P, s[k], uf[k], *r0)
+                acc[k] = k1[NQ : NQ + 3]
                 d = P.T @ s[k, :3] - s[k, 3:NQ]
+                rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
+                s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
+                ok = bool(np.all(np.abs(s[k + 1]) <= DIVERGED))
+            if not ok:
+                raise DivergenceError(
+                    f"run diverged: controller {name!r} on the full vehicle, state beyond "
+                    f"{DIVERGED:g} or non-finite at t = {(k + 1) * dt:.3f} s; no metrics"
+                )
+            if links and k % sps == 0 and (k // sps) * h < limit:
                 for j, lk in enumerate(links):
                     y = np.array([cacc[k, j], d[j]])
                     if lk.sample(k, k // sps, y, dt) and bus is not None:
@@ -209,13 +214,6 @@ def simulate_vehicle(
                     for j, _, (ks, i, y), tau_s in bus.advance((k + sps) * dt + bus.base - 1e-9):
                         links[j].arrive(ks, i, y, tau_s, dt, bounds)
                         taus[j].append((i, tau_s))
-            rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
-            s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
-            if not np.all(np.abs(s[k + 1]) <= DIVERGED):
-                raise DivergenceError(
-                    f"run diverged: controller {name!r} on the full vehicle, state beyond "
-                    f"{DIVERGED:g} or non-finite at t = {(k + 1) * dt:.3f} s; no metrics"
-                )
     zr = zr_h[0 : 2 * n : 2]
     defl = (s[:-1, :3] @ P.T.T) - s[:-1, 3:NQ]
     return VehicleResult(
