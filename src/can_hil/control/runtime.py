@@ -102,6 +102,8 @@ class DofcRuntime:
         self._first_is_max = nv == 2 and ctrl.vertices[0].rho >= ctrl.vertices[1].rho
         self._nv = nv
         self.reset()
+        if self._compiled:  # load (or compile) the kernel now, not in a real-time loop's step
+            _dofc_step(self._K, self._D, 1.0, 0.0, self.xt, self.hist._zero, self.hist.yt)
 
     def reset(self) -> None:
         self.k = 0
