@@ -55,24 +55,27 @@ class ControllerRuntime(Protocol):
 
 
 @njit
-def _dofc_step(K, Df, w0, w1, xt, xd, yt):  # pragma: no cover - compiled
-    """(u, xt next) of DofcRuntime.step_blend: K(w) = w0 K[0] + w1 K[1] (nc, 2 nc + ny),
-    Df(w) likewise, u = Df(w) xt, xt next = K(w) [xt; xd; yt]."""
+def _dofc_step(KD, w0, w1, xt, xd, yt):  # pragma: no cover - compiled
+    """u of DofcRuntime.step_blend, and xt advanced in place.  KD (2, nc + 1, 2 nc + ny):
+    rows :nc the vertices' K, row nc their Df; K(w) = w0 K[0] + w1 K[1], Df(w) likewise,
+    u = Df(w) xt, xt <- K(w) [xt; xd; yt]."""
     nc = xt.shape[0]
     u = 0.0
     for i in range(nc):
-        u += (w0 * Df[0, i] + w1 * Df[1, i]) * xt[i]
-    out = np.empty(nc)
+        u += (w0 * KD[0, nc, i] + w1 * KD[1, nc, i]) * xt[i]
+    nxt = np.empty(nc)
     for i in range(nc):
         a = 0.0
         for m in range(nc):
-            a += (w0 * K[0, i, m] + w1 * K[1, i, m]) * xt[m]
+            a += (w0 * KD[0, i, m] + w1 * KD[1, i, m]) * xt[m]
         for m in range(nc):
-            a += (w0 * K[0, i, nc + m] + w1 * K[1, i, nc + m]) * xd[m]
+            a += (w0 * KD[0, i, nc + m] + w1 * KD[1, i, nc + m]) * xd[m]
         for m in range(yt.shape[0]):
-            a += (w0 * K[0, i, 2 * nc + m] + w1 * K[1, i, 2 * nc + m]) * yt[m]
-        out[i] = a
-    return u, out
+            a += (w0 * KD[0, i, 2 * nc + m] + w1 * KD[1, i, 2 * nc + m]) * yt[m]
+        nxt[i] = a
+    for i in range(nc):
+        xt[i] = nxt[i]
+    return u
 
 
 class DofcRuntime:
@@ -82,7 +85,7 @@ class DofcRuntime:
     once per controller step; the offline simulator uses the same pieces
     (DiscreteDofc.blend, SampleHistory) in a batched loop and is tested against
     this class.  Before the first packet ytilde = 0 and the delayed state is 0
-    (x0 = 0).
+    (x0 = 0).  step() advances the array xt in place (copy it to keep a state).
     """
 
     def __init__(self, dd: DiscreteDofc, history: int = DEFAULT_HISTORY) -> None:
@@ -96,14 +99,17 @@ class DofcRuntime:
         nv = dd.K.shape[0]
         self._compiled = nv in (1, 2)
         pad = 2 - nv if self._compiled else 0
-        self._K = np.ascontiguousarray(np.concatenate([dd.K, np.zeros((pad,) + dd.K.shape[1:])]))
-        self._D = np.ascontiguousarray(np.concatenate([dd.Df, np.zeros((pad,) + dd.Df.shape[1:])]))
+        K = np.concatenate([dd.K, np.zeros((pad,) + dd.K.shape[1:])])
+        D = np.concatenate([dd.Df, np.zeros((pad,) + dd.Df.shape[1:])])
+        self._KD = np.zeros((K.shape[0], self.nc + 1, K.shape[2]))
+        self._KD[:, : self.nc] = K
+        self._KD[:, self.nc, : self.nc] = D
         self._lo, self._hi = (float(r) for r in ctrl.rho_bounds)
         self._first_is_max = nv == 2 and ctrl.vertices[0].rho >= ctrl.vertices[1].rho
         self._nv = nv
         self.reset()
         if self._compiled:  # load (or compile) the kernel now, not in a real-time loop's step
-            _dofc_step(self._K, self._D, 1.0, 0.0, self.xt, self.hist._zero, self.hist.yt)
+            _dofc_step(self._KD, 1.0, 0.0, self.xt.copy(), self.hist._zero, self.hist.yt)
 
     def reset(self) -> None:
         self.k = 0
@@ -169,8 +175,7 @@ class DofcRuntime:
             lo, hi = self._lo, self._hi
             a1 = (min(max(float(rho), lo), hi) - lo) / (hi - lo)
             w0, w1 = (a1, 1.0 - a1) if self._first_is_max else (1.0 - a1, a1)
-        u, self.xt = _dofc_step(self._K, self._D, w0, w1, self.xt, hist.delayed(k), hist.yt)
-        return u
+        return _dofc_step(self._KD, w0, w1, self.xt, hist.delayed(k), hist.yt)
 
     def step_blend(self, rho: float) -> float:
         """step() in numpy (DiscreteDofc.blend, then the products): the reference of the

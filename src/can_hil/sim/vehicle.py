@@ -14,6 +14,15 @@ sim/simulate.py `_simulate_stepwise`: deliver the packets due at step k,
 u = runtime.step(rho), apply the actuator (model/vehicle.py Actuator: lag,
 fault, saturation), at a sampling instant sample y with that force and offer
 it to the trigger, then advance the plant one RK4 step with the force held.
+
+Cost: each step's math is compiled (model/vehicle_kernel.py for the actuator
+and the 7-DOF RK4 step, DofcRuntime.step for each corner's controller), so a
+10 s scene at 1 kHz costs ~0.3 s of CPU on a 2 GHz EPYC core instead of ~3-6 s
+in numpy, where call overhead on 4- and 14-element arrays was most of the
+time (benchmarks/bench_vehicle.py prints both).  compiled=False runs the numpy
+step (model/vehicle.py, DofcRuntime.step_blend): the earlier simulator's
+numbers bit for bit, the reference tests/test_vehicle_kernel.py holds the
+compiled path to (1e-9 relative; they differ by summation order, ~1e-12).
 """
 
 from __future__ import annotations
