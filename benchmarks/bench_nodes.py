@@ -2,8 +2,10 @@
 
     OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 python benchmarks/bench_nodes.py [--steps N]
 
-Each node's per-step work, as its loop does it, without the loop's sleeping or
-the socket (a stub bus whose send() does nothing; frames are still encoded):
+First the step math alone: the 7-DOF step (actuator, outputs, RK4) and one
+corner's controller step.  Then each node's per-step work, as its loop does it,
+without the loop's sleeping or the socket (a stub bus whose send() does nothing;
+frames are still encoded):
 
 * rig, full car: read the four corners' commands from the rig I/O block, the
   actuator and the 7-DOF plant's outputs, publish the four corners' y, one RK4
@@ -122,6 +124,55 @@ def rig_full(sc, shm: str, n: int, compiled: bool) -> Callable[[int], None]:
         kern.advance(k, s, uf, zr_h, w_h)
 
     return step_compiled if compiled else step_numpy
+
+
+def plant_math(sc, n: int, compiled: bool) -> Callable[[int], None]:
+    """The 7-DOF step alone (actuator, outputs, RK4), no rig I/O."""
+    vs = sc.vehicle
+    p = vs.params
+    P = arrays(p)
+    dt = sc.step_s
+    tr = Tracks(sc.road, vs.tracks, p.wheelbase, p.track_f, vs.coherence_kappa)
+    zr_h, w_h = tr.wheels(np.arange(2 * n + 1) * (dt / 2))
+    s = np.zeros((n + 1, 2 * NQ))
+    acc, cacc, ft, defl = np.zeros((n, 3)), np.zeros((n, 4)), np.zeros((n, 4)), np.zeros((n, 4))
+    u = 500.0 * np.sin(0.01 * np.arange(n)[:, None] + np.arange(4))
+    rho, uf = np.full((n, 4), 0.8), np.zeros((n, 4))
+    act = Actuator(p, dt)
+    kern = VehicleKernel(p, P, dt)
+    kern.warm()
+
+    def step_numpy(k: int) -> None:
+        k %= n
+        uf[k] = act.apply(u[k], rho[k])
+        r0 = (zr_h[2 * k], w_h[2 * k])
+        k1, cacc[k], ft[k] = derivative(P, s[k], uf[k], *r0)
+        acc[k] = k1[NQ : NQ + 3]
+        defl[k] = P.T @ s[k, :3] - s[k, 3:NQ]
+        rm, r1 = (zr_h[2 * k + 1], w_h[2 * k + 1]), (zr_h[2 * k + 2], w_h[2 * k + 2])
+        s[k + 1] = rk4_step(P, s[k], uf[k], dt, r0, rm, r1, k1=k1)
+
+    def step_compiled(k: int) -> None:
+        kern.step(k % n, s, u, rho, zr_h, w_h, uf, cacc, ft, acc, defl)
+
+    return step_compiled if compiled else step_numpy
+
+
+def dofc_math(ctrl, dt: float, compiled: bool) -> Callable[[int], None]:
+    """One corner's DofcRuntime step alone, a sample delivered every h."""
+    from can_hil.control.dofc import discretize
+    from can_hil.control.runtime import DofcRuntime
+
+    rt = DofcRuntime(discretize(ctrl, dt))
+    step = rt.step if compiled else rt.step_blend
+    y = np.array([0.5, 0.01])
+
+    def run(k: int) -> None:
+        if k % rt.sps == 5:
+            rt.on_sample(rt.k // rt.sps, y)
+        step(0.5 + 0.4 * np.sin(0.001 * k))
+
+    return run
 
 
 def actuator(sc, ctrl, shm: str, corners, compiled: bool) -> Callable[[int], None]:
@@ -245,6 +296,10 @@ def main() -> None:
         )
         n = round(full.duration_s / full.step_s)
         rows = [
+            ("7-DOF step math only (actuator + RK4)", plant_math(full, n, False),
+             plant_math(full, n, True), 0.0),
+            ("DOFC step math only, one corner", dofc_math(ctrl, full.step_s, False),
+             dofc_math(ctrl, full.step_s, True), 0.0),
             ("rig full car, per 1 ms step", rig_full(full, shm, n, False),
              rig_full(full, shm, n, True), 1.0),
             ("actuator 4 corners, per 1 ms step", actuator(full, ctrl, shm, CORNERS, False),
