@@ -8,6 +8,7 @@ started by hand therefore needs no shared clock other than the bus itself.
 
 from __future__ import annotations
 
+import gc
 import json
 import sys
 import time
@@ -30,8 +31,13 @@ def ready(role: str) -> None:
     """Tell a supervising process this node is on the bus and waiting for START.
 
     The DBC is parsed first: a shaper that parsed it at its first frame delivered
-    the run's first samples of all four corners 15-35 ms late."""
+    the run's first samples of all four corners 15-35 ms late.  Then everything
+    start-up made (modules, the DBC, numba's compiled kernels: ~125,000 objects in
+    an actuator ECU) is frozen out of the cyclic garbage collector, whose full
+    passes over it took ~130 ms on a loaded 2-core host, inside the 1 kHz loop."""
     fr.warm()
+    gc.collect()
+    gc.freeze()
     print(f"READY {role}", flush=True)
 
 
