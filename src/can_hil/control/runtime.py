@@ -10,11 +10,12 @@ builds either is can_hil.firmware.runtime.make_runtime.
 DofcRuntime.step is one compiled call (can_hil.jit): the vertex blend and the
 matrix-vector product of the step on scalars.  The numpy formulation it
 replaces, kept as step_blend() (DiscreteDofc.blend, np.concatenate, two
-products), made ~10 small-array calls per step, ~45 us on a 2 GHz EPYC core
-and four times that for the full car's four corners every millisecond;
-the kernel does the same operations in the same order in a few microseconds
-(benchmarks/bench_nodes.py; tests/test_vehicle_kernel.py checks the two agree
-to rounding).
+products), made ~10 small-array calls per step, four times every millisecond
+on the full car; the kernel does the same operations on scalars, with the two
+vertices' gains packed in one array at construction and xt advanced in place:
+55 us per step in numpy, 3.3 us compiled (benchmarks/bench_nodes.py, 2-core
+2 GHz EPYC at a load average of 13, CPU time).  tests/test_vehicle_kernel.py
+checks the two agree to rounding.
 """
 
 from __future__ import annotations

@@ -5,14 +5,14 @@ The same equations, in the same order of operations, as model/vehicle.py
 module changes is the cost, not the physics.  Per step the numpy reference
 makes about 60 small-array calls (four derivatives of ~12 ufuncs and a
 matmul each, the RK4 sums, the actuator's clip), each costing more in call
-overhead than its 4 or 14 numbers cost to compute: ~130 us per step on a
-2 GHz EPYC core, so a 10 s scene at 1 kHz spent ~1.3 s of CPU in the plant
-alone.  Here the parameters are packed once at start-up into a (14, 4)
-array, the scratch of the four RK4 stages is allocated once, and one
-numba-compiled call (can_hil.jit) does the step on scalars: a few
-microseconds, most of it the call itself.  benchmarks/bench_nodes.py
-measures both paths side by side; tests/test_vehicle_kernel.py checks the
-kernel against the reference to rounding.
+overhead than its 4 or 14 numbers cost to compute.  Here the parameters are
+packed once at start-up into a (14, 4) array, the scratch of the four RK4
+stages is allocated once, and one numba-compiled call (can_hil.jit) does the
+step on scalars, most of its cost the call itself.  benchmarks/bench_nodes.py
+times both paths in one run: 256 us per step in numpy, 6.4 us compiled (40x;
+2-core 2 GHz EPYC at a load average of 13 from other jobs, CPU time).
+tests/test_vehicle_kernel.py checks the kernel against the reference to
+rounding.
 
 Two entry points, so a rig can publish y before it integrates (the order of
 emulator/vehicle_rig.py): observe() applies the actuator and evaluates the
