@@ -266,15 +266,12 @@ def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
+    # the sensor writes its first report at sample 0: every node was READY and the scene
+    # is under way (a fixed wait after the processes appear raced the ECUs' start-up)
     assert _wait_for(
-        lambda: (
-            (tmp_path / "rig.json").exists()
-            or bool(_role_pids("actuator", tmp_path))
-            and (tmp_path / "logs" / "bench.log").exists()
-        ),
-        60,
+        lambda: (tmp_path / "rig.json").exists() or any(tmp_path.glob("sensor-*.json")), 60
     )
-    time.sleep(3.0)
+    time.sleep(1.0)
     for pid in _role_pids("actuator", tmp_path):
         os.kill(pid, signal.SIGKILL)
     out, err = proc.communicate(timeout=60)
