@@ -21,6 +21,7 @@ from can_hil.control.runtime import DofcRuntime
 from can_hil.errors import DivergenceError
 from can_hil.jit import ENABLED
 from can_hil.model import scenario as scn
+from can_hil.model.tracks import Tracks
 from can_hil.model.vehicle import NQ, Actuator, Vehicle, arrays, derivative, preset, rk4_step
 from can_hil.model.vehicle_kernel import VehicleKernel
 from can_hil.model.vehicle_setup import VehicleSetup
@@ -213,3 +214,24 @@ def test_dofc_weights_are_controller_weights():
             w = cc.weights(r)
             got = rt.weights(r)
             assert np.array_equal(np.r_[w, np.zeros(2 - w.size)], got), (cc.name, r)
+
+
+@pytest.mark.parametrize("speed", [40.0, 37.0])
+def test_iso_rear_wheels_from_one_synthesis(speed):
+    """The two-track ISO road: with the wheelbase delay a whole number of grid steps
+    (40 km/h: 558 half-steps) the rear wheels come from the front's synthesis on the
+    grid extended back; they equal the direct evaluation at t - lag to rounding (and
+    37 km/h, no whole number, is the direct evaluation itself)."""
+    sc = scn.load(str(ROOT / "scenarios/vehicle-random-class-a-40kmh.toml"))
+    road = replace(sc.road, speed_kmh=speed)
+    vs = sc.vehicle
+    p = vs.params
+    tr = Tracks(road, vs.tracks, p.wheelbase, p.track_f, vs.coherence_kappa)
+    t = np.arange(8001) * 5e-4
+    z, w = tr.wheels(t)
+    zl, wl, zr, wr = tr.left_right(t)
+    zl2, wl2, zr2, wr2 = tr.left_right(t - tr.delay_s())
+    assert close(z, np.stack([zl, zr, zl2, zr2], -1), 1e-12)
+    assert close(w, np.stack([wl, wr, wl2, wr2], -1), 1e-11)
+    assert np.all(z[: round(tr.delay_s() / 5e-4), 2:] == 0.0)  # the rear: flat before t = lag
+    assert np.max(np.abs(z[:, 2:])) > 0

@@ -113,9 +113,32 @@ class Tracks:
         """(zr, w) of shape t.shape + (4,) for FL, FR, RL, RR (m, m/s)."""
         t = np.asarray(t, dtype=float)
         lag = self.delay_s()
+        m = _whole_steps(t, lag) if isinstance(self.road, ISO8608Road) else 0
+        if m:  # the rear on the front's grid, m steps back: one ISO synthesis, not two
+            step = (t[-1] - t[0]) / (t.size - 1)
+            zl, wl, zr_, wr = self.left_right(t[0] + (np.arange(t.size + m) - m) * step)
+            f, r = slice(m, None), slice(0, t.size)
+            return (
+                np.stack([zl[f], zr_[f], zl[r], zr_[r]], -1),
+                np.stack([wl[f], wr[f], wl[r], wr[r]], -1),
+            )
         zl, wl, zr_, wr = self.left_right(t)
         zl2, wl2, zr2, wr2 = self.left_right(t - lag) if lag else (zl, wl, zr_, wr)
         return np.stack([zl, zr_, zl2, zr2], -1), np.stack([wl, wr, wl2, wr2], -1)
+
+
+def _whole_steps(t: np.ndarray, lag: float) -> int:
+    """m > 0 when t is a uniform 1-D grid and lag (s) is m of its steps (to 1e-9 of a
+    step), else 0.  The ISO road's sum of 400 cosines per track then needs evaluating
+    only once, on the grid extended m steps back, for the front and the rear wheels
+    (the same numbers to rounding: the rear's times t - lag are the grid's)."""
+    if t.ndim != 1 or t.size < 2 or lag <= 0:
+        return 0
+    step = (t[-1] - t[0]) / (t.size - 1)
+    if not step > 0 or not np.allclose(np.diff(t), step, rtol=0, atol=1e-9 * step):
+        return 0
+    m = round(lag / step)
+    return m if m > 0 and abs(m * step - lag) <= 1e-9 * step else 0
 
 
 def _fade(x: np.ndarray, ramp: float) -> tuple[np.ndarray, np.ndarray]:
