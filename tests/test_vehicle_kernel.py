@@ -235,3 +235,22 @@ def test_iso_rear_wheels_from_one_synthesis(speed):
     assert close(w, np.stack([wl, wr, wl2, wr2], -1), 1e-11)
     assert np.all(z[: round(tr.delay_s() / 5e-4), 2:] == 0.0)  # the rear: flat before t = lag
     assert np.max(np.abs(z[:, 2:])) > 0
+
+
+def test_subclass_with_its_own_arithmetic_keeps_it():
+    """A DofcRuntime subclass that defines _law or _matvec (the firmware's exact-sum
+    reference, say) runs its own arithmetic in step(), not the compiled kernel."""
+
+    class Halved(DofcRuntime):
+        def _law(self, rho):
+            K, Df = self.dd.blend(rho)
+            return K, 0.5 * Df
+
+    dd = discretize(ctl.load("paper"), 1e-3)
+    plain, half = DofcRuntime(dd), Halved(dd)
+    y = np.array([1.0, 0.01])
+    plain.on_sample(0, y)
+    half.on_sample(0, y)
+    u = [(plain.step(0.8), half.step(0.8)) for _ in range(40)]
+    assert all(b == pytest.approx(0.5 * a, rel=1e-9, abs=1e-12) for a, b in u)
+    assert any(a != 0.0 for a, _ in u)

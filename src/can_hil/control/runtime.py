@@ -98,7 +98,10 @@ class DofcRuntime:
         # vertex of weight 0), and Controller.weights on floats (eq. 49: clip, a1)
         ctrl = dd.controller
         nv = dd.K.shape[0]
-        self._compiled = nv in (1, 2)
+        cls = type(self)  # a subclass with its own arithmetic keeps it (step_blend)
+        self._compiled = (
+            nv in (1, 2) and cls._law is DofcRuntime._law and cls._matvec is DofcRuntime._matvec
+        )
         pad = 2 - nv if self._compiled else 0
         K = np.concatenate([dd.K, np.zeros((pad,) + dd.K.shape[1:])])
         D = np.concatenate([dd.Df, np.zeros((pad,) + dd.Df.shape[1:])])
@@ -179,15 +182,25 @@ class DofcRuntime:
         return _dofc_step(self._KD, w0, w1, self.xt, hist.delayed(k), hist.yt)
 
     def step_blend(self, rho: float) -> float:
-        """step() in numpy (DiscreteDofc.blend, then the products): the reference of the
-        compiled step, and the path of a DOFC with more than two vertices."""
+        """step() in numpy (_law: DiscreteDofc.blend, then the products _matvec): the
+        reference of the compiled step, and the path of a DOFC with more than two
+        vertices or of a subclass that defines its own _law or _matvec."""
         if self.k % self.sps == 0:  # a sampling instant: remember xt(i h)
             self.hist.record(self.k // self.sps, self.xt)
         if self.safe:
             self.k += 1
             return 0.0
-        K, Df = self.dd.blend(rho)
-        u = float(Df @ self.xt)
-        self.xt = K @ np.concatenate([self.xt, self.hist.delayed(self.k), self.hist.yt])
+        K, Df = self._law(rho)
+        u = float(self._matvec(Df, self.xt))
+        v = np.concatenate([self.xt, self.hist.delayed(self.k), self.hist.yt])
+        self.xt = np.asarray(self._matvec(K, v), dtype=float)
         self.k += 1
         return u
+
+    def _law(self, rho: float) -> tuple[np.ndarray, np.ndarray]:
+        """(K, Df) of the step at the measured rho (eq. 49)."""
+        return self.dd.blend(rho)
+
+    @staticmethod
+    def _matvec(M: np.ndarray, v: np.ndarray) -> np.ndarray | float:
+        return M @ v
