@@ -4,7 +4,7 @@ a lazy import counts as much as one at the top of a module.
 
 Layers, lowest first (a module imports only from its own layer or a lower one):
 
-    errors, jsonsafe, version  <  model  <  can  <  control  <  sim  <  design  <  firmware
+    errors, jsonsafe, version, jit  <  model  <  can  <  control  <  sim  <  design  <  firmware
     <  emulator  <  sweep  <  commands  <  cli  <  the package itself (the public API)
 
 and inside design/: the plumbing (its top-level modules and solver/) < certify/ < synthesis/.
@@ -19,7 +19,7 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 PKG = "can_hil"
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("errors", "jsonsafe", "version"),
+    ("errors", "jsonsafe", "version", "jit"),
     ("model",),
     ("can",),
     ("control",),
