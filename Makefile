@@ -10,10 +10,16 @@ PY := $(abspath $(VENV))/bin/python
 .PHONY: bump test lint lock
 
 ## A full bump scenario through the emulator (ECU processes on a CAN bus).
-## Reuses the environment when it exists.
+## Reuses the environment when it exists.  CLOCK=virtual runs it in lock-step
+## virtual time (the same numbers on any host); the default is real time, whose
+## verdict may be "not in real time" on a slow or busy host (exit status 3).
+CLOCK ?= real-time
 bump:
 	bash .ci/setup
-	can-hil run --scenario bump --controller comfort-sampled --out runs/bump
+	@can-hil run --scenario bump --controller comfort-sampled --clock $(CLOCK) --out runs/bump \
+	  || { rc=$$?; [ $$rc -ne 3 ] || echo "make bump: the run ended but did not keep real" \
+	  "time on this host (verdict above: its ride numbers are set aside); 'make bump" \
+	  "CLOCK=virtual' gives the numbers of any host" >&2; exit $$rc; }
 
 ## The whole test suite, in an environment built from nothing every time:
 ## lint + declared imports, the CPU-bound tests on two workers, the real-time ones
