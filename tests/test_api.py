@@ -25,6 +25,23 @@ def example() -> str:
     return m.group(1)
 
 
+def test_readme_example_runs(tmp_path: Path) -> None:
+    text = (ROOT / "README.md").read_text()
+    m = re.search(r"## Python API.*?```python\n(.*?)```", text, re.S)
+    assert m, "README.md: no python block under ## Python API"
+    script = tmp_path / "readme.py"
+    script.write_text(m.group(1))
+    p = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
+    assert p.returncode == 0, p.stderr
+    ctrl = can_hil.load_controller("comfort-sampled")
+    assert ctrl is not None
+    res = can_hil.simulate(can_hil.load_scenario("bump"), ctrl)
+    want = f"{res.transmitted} of {res.sampled} samples sent; certified gamma {ctrl.gamma}\n"
+    assert p.stdout == want
+
+
 def test_every_public_name_resolves() -> None:
     assert can_hil.__all__[0] == "__version__"
     for name in can_hil.__all__:
