@@ -8,6 +8,7 @@ import pytest
 import yaml
 
 from can_hil.cli import build_parser
+from can_hil.control.controller import BUILTINS
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = yaml.safe_load((ROOT / "docker" / "compose.yaml").read_text())
@@ -22,7 +23,7 @@ def test_service_runs_a_valid_can_hil_command(name):
     assert svc["environment"]["CAN_CHANNEL"] == "vcan0"
     if name in ("rig", "sensor", "actuator"):
         assert args.shm == "canhil-io"
-    if getattr(args, "controller", None) not in (None, "paper", "passive"):
+    if getattr(args, "controller", None) not in (None, *BUILTINS):
         assert (ROOT / args.controller).is_file()
 
 
