@@ -459,7 +459,7 @@ def test_ctrl_c_stops_everything(tmp_path):
 
 def test_secoc_bump_with_attacks(tmp_path, bump_run):
     """The authenticated bump (CAN FD, AES-128-CMAC, the public test key) with every
-    attack of issue 13: each rejected and counted in summary.json, no genuine sample
+    attack on the authenticated path: each rejected and counted in summary.json, no genuine sample
     lost, and the same RMS as the unauthenticated run within the run-to-run spread."""
     p = run_cli(
         "run",

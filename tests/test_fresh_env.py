@@ -1,4 +1,4 @@
-"""The package works with only its declared dependencies (issue 9).
+"""The package works with only its declared dependencies.
 
 Every module under src/ must import in the environment `make test` builds
 from nothing, and the Pade model that once came from python-control must

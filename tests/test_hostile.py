@@ -1,4 +1,4 @@
-"""Issue 13's table of hostile inputs: each ends in one line and exit 2 (bad input)
+"""The table of hostile inputs (docs/architecture.md): each ends in one line and exit 2 (bad input)
 or exit 1 (a run that diverged), never a traceback, never NaN printed as a result."""
 
 import json
