@@ -431,6 +431,13 @@ def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
         lambda: not any(_role_pids(r, tmp_path) for r in ("rig", "sensor", "shaper", "bench")), 10
     )
     assert_cleaned_up(tmp_path)
+    # the folder says what it holds and why the run stopped, and when
+    d = json.loads((tmp_path / "summary.json").read_text())
+    assert d["outcome"] == "aborted"
+    assert "actuator ECU" in d["reason"] and "died" in d["reason"]
+    assert 0.0 <= d["stopped_at_scene_s"] < 10.0 and d["stopped_at"] > d["started_at"]
+    assert d["recorded"]["bus_log_frames"] > 0 and d["recorded"]["sensor_samples"] > 0
+    assert "bus.log" in d["recorded"]["files_bytes"]
 
 
 def test_ctrl_c_stops_everything(tmp_path):
@@ -455,6 +462,10 @@ def test_ctrl_c_stops_everything(tmp_path):
         10,
     )
     assert_cleaned_up(tmp_path)
+    d = json.loads((tmp_path / "summary.json").read_text())
+    assert d["outcome"] == "interrupted" and "SIGINT" in d["reason"]
+    # None: interrupted before the scene started (the nodes were still starting)
+    assert d["stopped_at_scene_s"] is None or 0.0 <= d["stopped_at_scene_s"] < 10.0
 
 
 def test_secoc_bump_with_attacks(tmp_path, bump_run):

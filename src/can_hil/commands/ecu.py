@@ -31,6 +31,22 @@ def _canbus_shaper(
 
 
 def run(a: argparse.Namespace) -> int:
+    """One node; under `can-hil run` it dies with the run (emulator/resources.py), and an
+    OSError writing its files ends it with one line naming the path and the errno
+    (emulator/outcome.py), exit status 1."""
+    from can_hil.emulator import outcome, resources
+
+    resources.die_with_parent()
+    try:
+        return _run(a)
+    except OSError as exc:
+        out = getattr(a, "out", None)  # the bench writes one file: its bus log
+        where = a.log if a.role == "bench" else (f"in {out}" if out else None)
+        outcome.node_error(a.role, exc, where)
+        return 1
+
+
+def _run(a: argparse.Namespace) -> int:
     from can_hil.control import controller as ctl
 
     out = Path(a.out) if getattr(a, "out", None) else None

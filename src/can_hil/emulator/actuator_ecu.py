@@ -50,6 +50,7 @@ from can_hil.emulator.node import (
     run_control,
     wait_for_start,
     write_json,
+    writing,
 )
 from can_hil.emulator.realtime import StepClock, clock, leave_realtime, try_realtime
 from can_hil.emulator.rigio import attach_rig
@@ -266,14 +267,15 @@ class Loop:
         """actuator.npz/.json and actuator_rejects.csv (a corner's: actuator-<c>.*)."""
         tag = "" if self.corner is None else f"-{self.corner}"
         self.io.close()
-        np.savez_compressed(
-            out / f"actuator{tag}.npz",
-            u=self.U[:n],
-            rho_meas=self.RHO[:n],
-            mode=self.MODE[:n],
-            accepted=np.array(self.accepted, dtype=float).reshape(-1, 3),
-            valid_samples=np.array(self.used, dtype=float).reshape(-1, 5),
-        )
+        with writing(out / f"actuator{tag}.npz"):
+            np.savez_compressed(
+                out / f"actuator{tag}.npz",
+                u=self.U[:n],
+                rho_meas=self.RHO[:n],
+                mode=self.MODE[:n],
+                accepted=np.array(self.accepted, dtype=float).reshape(-1, 3),
+                valid_samples=np.array(self.used, dtype=float).reshape(-1, 5),
+            )
         with open(out / f"actuator_rejects{tag}.csv", "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["scene_time_s", "id", "reason", "detail"])

@@ -8,12 +8,14 @@ started by hand therefore needs no shared clock other than the bus itself.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
 import os
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -131,10 +133,23 @@ def wait_for_start(
     raise TimeoutError(f"no RunControl START within {timeout:.0f} s")
 
 
+@contextlib.contextmanager
+def writing(path: Path) -> Iterator[None]:
+    """An OSError inside names `path` (a write to an open file, ENOSPC on a full disk,
+    carries no file name of its own), so the node's error line says which file."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.filename is not None or exc.errno is None:
+            raise
+        raise OSError(exc.errno, exc.strerror, str(path)) from exc
+
+
 def write_json(path: Path, obj: dict[str, Any]) -> None:
     """Write atomically (a temporary file renamed): a node killed mid-write (a fault
     injection) leaves its previous record, never a truncated one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    with writing(path):
+        tmp.write_text(json.dumps(obj, indent=2) + "\n")
     os.replace(tmp, path)

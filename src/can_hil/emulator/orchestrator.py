@@ -37,12 +37,12 @@ from typing import Any
 
 import numpy as np
 
-from can_hil import jsonsafe
 from can_hil.can import buslog
 from can_hil.can.bus import BusConfigError, default_bus_config
+from can_hil.can.frames import LEAD_S
 from can_hil.can.netns import PrivateNetns, netns_available
 from can_hil.control.controller import Controller
-from can_hil.emulator import delivery, stallmon, verdict
+from can_hil.emulator import delivery, outcome, resources, stallmon, verdict
 from can_hil.emulator.rigio import RigIO
 from can_hil.emulator.vclock import START_NS, VirtualClockError, VirtualMaster
 from can_hil.errors import InputError
@@ -91,6 +91,12 @@ class Proc:
     ready: threading.Event = field(default_factory=threading.Event)
     expected_exit: bool = False
     restarted: bool = False  # a replacement started mid-run: may still be joining at the end
+    error: str | None = None  # the node's own one-line cause (outcome.NODE_ERROR), if it said
+
+    def cause(self) -> str:
+        """': <the node's own error line>' when it named one (on its stdout, else its log)."""
+        err = self.error or outcome.last_error(self.log_path)
+        return f": {err}" if err else ""
 
     def tail(self, n: int = 6) -> str:
         try:
@@ -253,21 +259,37 @@ def run_emulation(
         "full": full,
         "vehicle_argv": list(vehicle_argv or []),
     }
-    env = {**os.environ, **env_bus, "PYTHONUNBUFFERED": "1"}
-    io = RigIO(shm, create=True)
+    # every node dies with this process (emulator/resources.py)
+    env = {
+        **os.environ,
+        **env_bus,
+        "PYTHONUNBUFFERED": "1",
+        resources.PARENT_ENV: str(os.getpid()),
+    }
+    reclaimed = resources.reclaim()
+    if reclaimed:
+        print(reclaimed, file=sys.stderr, flush=True)
     ns = PrivateNetns() if need_ns else None
+    claim = resources.Claim(ns.name if ns else None, shm, out)
+    claim.write()
+    io = RigIO(shm, create=True)
     procs: dict[str, Proc] = {}
     vm = VirtualMaster() if virtual else None
     old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
     say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
     t_start = time.monotonic()
+    # how far the run got, for the record of a run that stopped (emulator/outcome.py)
+    rec = outcome.Progress(clock=clock, duration_s=sc.duration_s)
+    if vm is not None:
+        rec.virtual_now = lambda: vm.T
     try:
         if ns is not None:
             ns.create()
         # what this run owns on the machine, so a user (or a test beside other runs)
         # can tell its namespace and shared-memory block from another run's
-        (out / "logs" / "resources.json").write_text(
-            json.dumps({"pid": os.getpid(), "netns": ns.name if ns else None, "shm": shm}) + "\n"
+        outcome.write_atomic(
+            out / "logs" / "resources.json",
+            json.dumps({"pid": os.getpid(), "netns": ns.name if ns else None, "shm": shm}) + "\n",
         )
         if ns is not None:
             desc = f"{env_bus.get('CAN_INTERFACE')} {env_bus.get('CAN_CHANNEL', '')} in private "
@@ -310,6 +332,8 @@ def run_emulation(
                 for line in p.stdout:  # type: ignore[union-attr]
                     if line.startswith("READY"):
                         pr.ready.set()
+                    elif line.startswith(outcome.NODE_ERROR):  # its cause, for the abort
+                        pr.error = line[len(outcome.NODE_ERROR) :].strip()
                     elif line.strip():
                         say(line.rstrip())
 
@@ -325,6 +349,7 @@ def run_emulation(
                 stdout=open(out / "candump.log", "w"),
                 stderr=open(out / "logs" / "candump.log", "w"),
                 start_new_session=True,
+                preexec_fn=resources.preexec_die_with_parent(),
             )
             procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
             procs["candump"].expected_exit = True
@@ -345,12 +370,15 @@ def run_emulation(
             + ("virtual time (lock-step)" if virtual else "real time")
         )
         if vm is not None:  # the clock master runs the nodes to their end
+            rec.start_virtual(START_NS + round(LEAD_S * 1e9))
             faults = _faults(vm, procs, start, say, kill_at, restart_at)
-            _run_virtual(vm, sc, say if progress else None, faults)
+            _run_virtual(vm, sc, say if progress else None, faults, procs)
         else:
             procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
             procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
         t0 = time.monotonic() + 0.5
+        if vm is None:
+            rec.t0_monotonic = t0
         end = t0 + sc.duration_s
         killed = restarted = False
         last_print = 0.0
@@ -407,13 +435,19 @@ def run_emulation(
                 raise RunFailed(f"the {_name(pr.role)} did not stop within 10 s") from None
             if pr.popen.returncode != 0 and not pr.expected_exit:
                 raise RunFailed(
-                    f"the {_name(pr.role)} exited with code {pr.popen.returncode}\n{pr.tail()}"
+                    f"the {_name(pr.role)} exited with code {pr.popen.returncode}"
+                    f"{pr.cause()}\n{pr.tail()}"
                 )
     except KeyboardInterrupt:
+        rec.stop("interrupted", f"interrupted by {_SIGNAL_SEEN[0]}")
         _abort(procs)
         raise
-    except RunFailed:
+    except RunFailed as exc:
+        rec.stop("aborted", str(exc).split("\n")[0])
         _abort(procs)
+        raise
+    except BaseException as exc:
+        rec.stop("aborted", f"{type(exc).__name__}: {exc}")
         raise
     finally:
         signal.signal(signal.SIGTERM, old_term)
@@ -423,16 +457,27 @@ def run_emulation(
                 ns.delete()
         finally:
             io.close(unlink=True)
+            claim.release()
+            if rec.outcome is not None:  # stopped: the folder says what it holds, and why
+                outcome.write_stopped(out, rec, desc, say=lambda m: print(m, file=sys.stderr))
     wall = time.monotonic() - t_start
-    if full:
-        from can_hil.emulator.vehicle_summary import summarize_vehicle
+    try:
+        if full:
+            from can_hil.emulator.vehicle_summary import summarize_vehicle
 
-        return summarize_vehicle(
-            sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget, clock=clock
-        )
-    summary = summarize(
-        sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget, clock=clock
-    )
+            summary = summarize_vehicle(
+                sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget, clock=clock
+            )
+        else:
+            summary = summarize(
+                sc, ctrl, out, law=law, bus_desc=desc, wall_s=wall, budget=budget, clock=clock
+            )
+    except OSError as exc:  # a full or read-only disk: the run folder says so if it can
+        rec.stop("aborted", f"writing the summary: {outcome.os_error_text(exc)}")
+        outcome.write_stopped(out, rec, desc, say=lambda m: print(m, file=sys.stderr))
+        raise RunFailed(rec.reason) from None
+    summary.update(rec.completed(summary))
+    outcome.write_summary(out, summary)
     return summary
 
 
@@ -499,7 +544,11 @@ def _faults(
 
 
 def _run_virtual(
-    vm: VirtualMaster, sc: Scenario, say: Any, faults: list[tuple[float, Any]] | None = None
+    vm: VirtualMaster,
+    sc: Scenario,
+    say: Any,
+    faults: list[tuple[float, Any]] | None = None,
+    procs: dict[str, Proc] | None = None,
 ) -> None:
     """Run the nodes in lock-step virtual time: the bench starts the run at the first
     instant and stops it when the rig has done its last step; faults: (scene time s,
@@ -521,8 +570,9 @@ def _run_virtual(
     acts = [(t0 + round(t * 1e9), act) for t, act in faults or []]
     try:
         vm.run(acts, progress=progress)
-    except VirtualClockError as exc:
-        raise RunFailed(str(exc)) from None
+    except VirtualClockError as exc:  # with a dead node's own cause, if it named one
+        why = [pr.cause() for pr in (procs or {}).values() if pr.popen.poll() not in (None, 0)]
+        raise RunFailed(str(exc) + next((w for w in why if w), "")) from None
     vm.wall_s = time.monotonic() - w0
     if say is not None:
         say(
@@ -563,7 +613,11 @@ def _canbus_analysis(
     return law.lines()
 
 
+_SIGNAL_SEEN = ["SIGINT"]  # the signal that interrupted the run, for its record
+
+
 def _raise_interrupt(signum, frame):  # noqa: ARG001
+    _SIGNAL_SEEN[0] = signal.Signals(signum).name
     raise KeyboardInterrupt
 
 
@@ -637,7 +691,7 @@ def _wait_ready(procs: list[Proc]) -> None:
             if pr.popen.poll() is not None:
                 raise RunFailed(
                     f"the {_name(pr.role)} exited with code {pr.popen.returncode} "
-                    f"before it was ready\n{pr.tail()}"
+                    f"before it was ready{pr.cause()}\n{pr.tail()}"
                 )
             if time.monotonic() > end:
                 raise RunFailed(
@@ -654,7 +708,7 @@ def _check_alive(procs: dict[str, Proc], before_end: bool) -> None:
         if rc != 0 or (before_end and pr.role.partition("-")[0] in ("rig", "actuator", "bench")):
             raise RunFailed(
                 f"the {_name(pr.role)} (pid {pr.popen.pid}) died during the run "
-                f"(exit code {rc})\n{pr.tail()}"
+                f"(exit code {rc}){pr.cause()}\n{pr.tail()}"
             )
 
 
@@ -888,7 +942,7 @@ def summarize(
         verdict.load(out), {"bus": checks}, budget, checks.get("host_stalls"), clock=clock
     )
     verdict.set_aside(d, d["realtime"])
-    (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
+    outcome.write_summary(out, d)
     rel = np.array([t for t, _, _ in log.released]) - (log.t0 or 0.0)
     emu = _Run(f"{ctrl.name} (emulated, {law})", rig, rel)
     off.controller_name = f"{ctrl.name} (offline simulator)"

@@ -128,18 +128,23 @@ def save_timing(
     late_s: lateness (s) of each step start (or, `what`, of each send) against its
     due time on CLOCK_MONOTONIC; cpu_s: this thread's CPU time (s) per step (NaN:
     not measured); period_s: the node's step.  emulator/verdict.py judges these."""
+    from can_hil.emulator.node import writing
+
     p = out / TIMING_FILE.format(role=role, pid=os.getpid())
     tmp = p.with_name(p.name + ".tmp.npz")  # a reader never sees half a file
-    np.savez(
-        tmp,
-        role=np.array(role),
-        what=np.array(what),
-        period_s=np.array(float(period_s)),
-        late_s=np.asarray(late_s, dtype=np.float32),
-        cpu_s=np.asarray(cpu_s, dtype=np.float32),
-    )
+    with writing(p):
+        np.savez(
+            tmp,
+            role=np.array(role),
+            what=np.array(what),
+            period_s=np.array(float(period_s)),
+            late_s=np.asarray(late_s, dtype=np.float32),
+            cpu_s=np.asarray(cpu_s, dtype=np.float32),
+        )
     os.replace(tmp, p)
     return p
+
+
 class RealClock:
     """Real time: CLOCK_MONOTONIC, sleeping with sleep_until, the bus as it is."""
 

@@ -16,7 +16,15 @@ import numpy as np
 
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
-from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
+from can_hil.emulator.node import (
+    RunStopped,
+    log,
+    ready,
+    run_control,
+    wait_for_start,
+    write_json,
+    writing,
+)
 from can_hil.emulator.realtime import StepClock, clock, try_realtime
 from can_hil.emulator.rigio import RigIO
 from can_hil.model.plant import discretize_plant, normalized_tyre_load
@@ -70,18 +78,19 @@ def run_rig(sc: Scenario, shm: str, out: Path, announce: bool = True) -> int:
     steps.save(out, "rig")
     uf = rho[:n] * U[:n]
     accel = plant.C1[0] @ X[:n].T + plant.D1[0] * uf
-    np.savez_compressed(
-        out / "rig.npz",
-        t=t[:n],
-        x=X[: n + 1],
-        u=U[:n],
-        uf=uf,
-        rho=rho[:n],
-        accel=accel,
-        deflection=X[:n, 0],
-        tyre_load=normalized_tyre_load(X[:n], sc.plant),
-        zr=np.asarray(sc.road.zr(t[:n])),
-    )
+    with writing(out / "rig.npz"):
+        np.savez_compressed(
+            out / "rig.npz",
+            t=t[:n],
+            x=X[: n + 1],
+            u=U[:n],
+            uf=uf,
+            rho=rho[:n],
+            accel=accel,
+            deflection=X[:n, 0],
+            tyre_load=normalized_tyre_load(X[:n], sc.plant),
+            zr=np.asarray(sc.road.zr(t[:n])),
+        )
     write_json(
         out / "rig.json",
         {

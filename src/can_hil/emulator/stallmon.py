@@ -31,6 +31,7 @@ import numpy as np
 
 from can_hil.emulator.node import log, ready, wall_minus_monotonic, write_json
 from can_hil.emulator.realtime import try_realtime
+from can_hil.emulator.resources import die_with_parent
 from can_hil.errors import InputError
 
 PERIOD_S = 0.002  # s, default loop period (CAN_HIL_STALLMON_PERIOD_S overrides)
@@ -115,12 +116,14 @@ def run_stallmon(out: Path, period: float | None = None, threshold: float = THRE
     rt = try_realtime("stallmon")
     cpus = sorted(os.sched_getaffinity(0))
     kids: dict[int, tuple[int, int]] = {}
+    parent = os.getpid()
     for cpu in cpus:
         r, w = os.pipe()
         pid = os.fork()
         if pid == 0:  # the child: pinned, loops, reports through the pipe
             os.close(r)
             try:
+                die_with_parent(parent)  # the death signal is not inherited through fork
                 os.sched_setaffinity(0, {cpu})
                 with os.fdopen(w, "w") as f:
                     json.dump(_loop(period, threshold), f)

@@ -19,7 +19,15 @@ import numpy as np
 
 from can_hil.can import frames as fr
 from can_hil.can.bus import open_bus
-from can_hil.emulator.node import RunStopped, log, ready, run_control, wait_for_start, write_json
+from can_hil.emulator.node import (
+    RunStopped,
+    log,
+    ready,
+    run_control,
+    wait_for_start,
+    write_json,
+    writing,
+)
 from can_hil.emulator.realtime import StepClock, clock, try_realtime
 from can_hil.emulator.rig import STALE_STEPS
 from can_hil.emulator.rigio import RigIO
@@ -81,20 +89,21 @@ def run_vehicle_rig(sc: Scenario, shm: str, out: Path) -> int:
         io.close()
     steps.save(out, "rig")
     zr = zr_h[0 : 2 * n : 2]
-    np.savez_compressed(
-        out / "rig.npz",
-        t=t[:n],
-        s=s[: n + 1],
-        acc=acc[:n],
-        corner_acc=cacc[:n],
-        deflection=s[:n, :3] @ P.T.T - s[:n, 3:NQ],
-        tyre_force=ft[:n],
-        tyre_load=P.kt * (s[:n, 3:NQ] - zr) / P.F0,
-        u=u[:n],
-        uf=uf[:n],
-        rho=rho[:n],
-        zr=zr,
-    )
+    with writing(out / "rig.npz"):
+        np.savez_compressed(
+            out / "rig.npz",
+            t=t[:n],
+            s=s[: n + 1],
+            acc=acc[:n],
+            corner_acc=cacc[:n],
+            deflection=s[:n, :3] @ P.T.T - s[:n, 3:NQ],
+            tyre_force=ft[:n],
+            tyre_load=P.kt * (s[:n, 3:NQ] - zr) / P.F0,
+            u=u[:n],
+            uf=uf[:n],
+            rho=rho[:n],
+            zr=zr,
+        )
     write_json(
         out / "rig.json",
         {

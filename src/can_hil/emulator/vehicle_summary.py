@@ -18,10 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from can_hil import jsonsafe
 from can_hil.can import buslog
 from can_hil.control.controller import Controller
-from can_hil.emulator import delivery, stallmon, verdict
+from can_hil.emulator import delivery, outcome, stallmon, verdict
 from can_hil.model.scenario import Scenario
 from can_hil.model.vehicle import CORNERS, corner_seeds
 from can_hil.sim.metrics import rms
@@ -161,7 +160,7 @@ def summarize_vehicle(
     hs = next((ch["host_stalls"] for ch in checks.values() if "host_stalls" in ch), None)
     d["realtime"] = verdict.judge(verdict.load(out), checks, budget, hs, clock=clock)
     verdict.set_aside(d, d["realtime"])
-    (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
+    outcome.write_summary(out, d)
     return d
 
 
