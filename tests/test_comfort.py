@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from can_hil.cli import main
+from can_hil.commands.design import EXIT_NOT_CERTIFIED
 from can_hil.control import controller
 from can_hil.design.synthesis import comfort
 from can_hil.model.scenario import load as load_scenario
@@ -40,11 +41,22 @@ def test_cli_reports_infeasible_limits(capsys: pytest.CaptureFixture[str]) -> No
 
 def test_uncertified_design_is_not_written_as_certified(tmp_path) -> None:  # noqa: ANN001
     out = tmp_path / "c.json"
-    rc = main(["design", "--no-refine", "--cert-method", "none", "--out", str(out), "--quiet"])
-    assert rc == 0
+    argv = ["design", "--no-refine", "--cert-method", "none", "--out", str(out), "--quiet"]
+    assert main(argv) == EXIT_NOT_CERTIFIED  # a script tells it from a certified design
+    assert not out.exists()  # refused: written only on request
+    assert main([*argv, "--keep-uncertified"]) == EXIT_NOT_CERTIFIED
     d = json.loads(out.read_text())
+    assert d["certified"] is False
     assert d["gamma"] is None and d["gamma_source"] == "not certified"
     assert d["certificate"]["scope"] == "not certified"
+
+
+def test_a_delay_bound_out_of_proportion_is_warned(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["design", "--no-refine", "--cert-method", "none", "--tau-max", "10", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == EXIT_NOT_CERTIFIED
+    assert "warning: --tau-max 10 s is 500 sampling periods" in err
+    assert "not certified" in err
 
 
 #: Frequencies (rad/s) of the controller comparison: 0.16 Hz to well past the wheel hop

@@ -7,8 +7,8 @@ reduced to 4 states, limits checked in simulation, then certified
 so Table 2 stays reproducible.
 
 Progress goes to stderr; the result goes to stdout (text, or one JSON object with
---json).  Exit codes: 0 success, 1 design failed, 2 bad input (InputError,
-printed by cli.main).
+--json).  Exit codes: EPILOG.  A comfort design its certificate does not certify is
+written only with --keep-uncertified, and then marked ("certified": false).
 """
 
 from __future__ import annotations
@@ -31,6 +31,21 @@ from can_hil.commands.output import (
 from can_hil.design import settings
 from can_hil.design.settings import GAMMA_UNIT
 from can_hil.model.plant import QuarterCar
+
+#: Exit status of a design the certificate does not certify (--help epilog).
+EXIT_NOT_CERTIFIED = 4
+#: tau_M above this many sampling periods is out of proportion (a warning, not refused).
+TAU_M_PER_H_WARN = 10.0
+
+EPILOG = f"""\
+exit status:
+  0  designed and certified; written to --out if given
+  1  the design failed (infeasible limits, the solver, Theorem 1 refusing it)
+  2  bad input (refused before anything ran)
+  {EXIT_NOT_CERTIFIED}  designed but not certified (the certificate refused it, or
+     --cert-method none): not written, unless --keep-uncertified, which writes it
+     marked "certified": false
+"""
 
 #: The design options as the library's messages should name them.
 OPTION_NAMES = {
@@ -69,8 +84,16 @@ def add_subparser(subparsers: Any) -> argparse.ArgumentParser:
         "in simulation, then the Wirtinger certificate over the rho range. "
         "--objective paper: Theorem 2 (eqs. 37-38) as an SDP, refined by convex-concave "
         "rounds; written only after Theorem 1 re-certifies it.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--out", help="controller file to write (JSON); omit to only report")
+    p.add_argument(
+        "--keep-uncertified",
+        action="store_true",
+        help="write --out even when the certificate does not certify the controller (marked "
+        f'"certified": false; the exit status is still {EXIT_NOT_CERTIFIED})',
+    )
     p.add_argument(
         "--objective",
         choices=("comfort", "paper"),
@@ -186,6 +209,12 @@ def run(a: argparse.Namespace) -> int:
         names=OPTION_NAMES,
     )
     say = (lambda m: None) if a.quiet else err
+    if a.tau_max > TAU_M_PER_H_WARN * a.h:  # said even with --quiet: the input is suspect
+        err(
+            f"can-hil design: warning: --tau-max {a.tau_max:g} s is {a.tau_max / a.h:.0f} "
+            f"sampling periods (--h {a.h:g} s); more than {TAU_M_PER_H_WARN:g} is out of "
+            "proportion (seconds meant as milliseconds?)"
+        )
     if a.objective == "comfort":
         return _run_comfort(a, plant, say)
     try:
@@ -412,16 +441,34 @@ def _finish(
     t_design: float,
     cert_lines: list[str],
 ) -> int:
-    """The comfort design's end: write the file, then JSON or the report lines."""
+    """The comfort design's end: write the file (an uncertified one only with
+    --keep-uncertified, marked), then JSON or the report lines; the exit status."""
     total = time.perf_counter() - t0
-    if a.out:
-        ctrl.save(a.out)
+    cert = ctrl.extra["certificate"]
+    certified = cert.get("scope") != "not certified"
+    ctrl.extra["certified"] = certified
+    written = a.out if a.out and (certified or a.keep_uncertified) else None
+    if written:
+        ctrl.save(written)
+    rc = 0 if certified else EXIT_NOT_CERTIFIED
+    if not certified:
+        kept = (
+            f"written to {a.out} marked not certified"
+            if written
+            else (f"not written to {a.out} (--keep-uncertified writes it)" if a.out else "")
+        )
+        err(
+            f"can-hil design: not certified: {cert.get('message') or 'no certificate'}"
+            + (f"; {kept}" if kept else "")
+            + f"; exit status {EXIT_NOT_CERTIFIED}"
+        )
     if a.json:
         print(
             json.dumps(
                 {
-                    "status": "ok",
-                    "out": a.out,
+                    "status": "ok" if certified else "not certified",
+                    "certified": certified,
+                    "out": written,
                     "certificate": ctrl.extra["certificate"],
                     "design_time_s": t_design,
                     "total_time_s": total,
@@ -431,13 +478,14 @@ def _finish(
                 default=float,
             )
         )
-        return 0
+        return rc
     lines = [f"objective:         comfort (Wk-weighted H2), {len(log['rounds'])} round(s)"]
     lines += cert_lines
     lines += [
         f"design time:       {t_design:.2f} s (H2 + reduction + limit checks), "
         f"{total:.2f} s with the certificate",
-        f"written:           {a.out}" if a.out else "written:           (no --out)",
+        "written:           "
+        + (written or ("(not certified: not written)" if a.out else "(no --out)")),
     ]
     print("\n".join(lines))
-    return 0
+    return rc

@@ -720,7 +720,12 @@ def _abort(procs: dict[str, Proc]) -> None:
             b.popen.stdin.flush()  # type: ignore[union-attr]
         except (OSError, ValueError):
             pass
-        time.sleep(0.3)
+        # it records the frames still in flight for 0.3 s, then closes bus.log: what the
+        # run recorded until its abort is then on disk, not lost in its buffer
+        try:
+            b.popen.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            pass
 
 
 def _terminate(procs: dict[str, Proc]) -> None:
