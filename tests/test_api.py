@@ -90,3 +90,11 @@ def test_read_run(tmp_path: Path) -> None:
     (tmp_path / "rig.npz").write_text("not a zip")
     with pytest.raises(can_hil.InputError, match="unreadable run folder"):
         can_hil.read_run(tmp_path)
+
+
+def test_read_run_says_why_a_run_stopped(tmp_path: Path) -> None:
+    d = {"outcome": "aborted", "reason": "the rig died", "stopped_at_scene_s": 1.25}
+    (tmp_path / "summary.json").write_text(json.dumps(d))
+    np.savez_compressed(tmp_path / "rig.npz", t=np.arange(3) * 1e-3)
+    with pytest.raises(can_hil.InputError, match="was aborted at scene time 1.25 s: the rig died"):
+        can_hil.read_run(tmp_path)

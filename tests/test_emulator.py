@@ -584,6 +584,8 @@ def test_a_node_stopped_past_its_deadlines_makes_the_run_say_so(tmp_path):
     assert act["late_max_ms"] >= 25.0 and act["late_over_hard_ms"] >= 20, act
     reason = next(r for r in v["reasons"] if r.startswith("actuator: "))
     assert f"worst {act['late_max_ms']:.1f} ms" in reason
+    assert s["outcome"] == "not real time" and reason in s["reason"]
+    assert s["stopped_at_scene_s"] == 3.0
     assert f"  - {reason}" in lines  # the reasons follow the verdict
     # the timing figures are printed, the comparison with offline is not
     assert any(ln.split()[:1] == ["actuator"] for ln in lines if ln.startswith("    "))

@@ -22,6 +22,12 @@ exit status:
      to explain it; the verdict, its reasons and the timing figures are printed, the
      ride numbers are not valid and summary.json keeps them under "ride_not_valid"
   130  interrupted (Ctrl-C or SIGTERM); every process stopped
+summary.json says how the run ended, whatever the ending: "outcome" completed | not
+real time | aborted | interrupted, "reason", "stopped_at_scene_s", "started_at" and
+"stopped_at" (UTC); an aborted or interrupted run's also "recorded": what the folder
+holds until then.  Every node dies with `can-hil run` (also on SIGKILL), and a run
+reclaims at its start the network namespace and shared-memory block a killed run
+left (one line says so; only a run's whose process is gone).
 """
 
 

@@ -77,6 +77,11 @@ def die_with_parent(parent: int | None = None) -> bool:
     if prctl is None or prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) != 0:
         return False
     if os.getppid() != parent:  # the supervisor died before the request
+        print(
+            f"can-hil ecu: the supervising process (pid {parent}) is gone; not starting",
+            file=sys.stderr,
+            flush=True,
+        )
         os._exit(1)
     return True
 

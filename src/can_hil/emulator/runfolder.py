@@ -37,6 +37,7 @@ def read_run(path: str | Path) -> RunFolder:
     """The run folder at `path`; InputError with one line when it is not one."""
     p = Path(path)
     summary, rig = p / "summary.json", p / "rig.npz"
+    _refuse_stopped(p, summary)
     if not summary.is_file() or not rig.is_file():
         raise InputError(f"{p}: not a run folder of `can-hil run` (no summary.json and rig.npz)")
     try:
@@ -46,3 +47,16 @@ def read_run(path: str | Path) -> RunFolder:
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise InputError(f"{p}: unreadable run folder: {exc}") from None
     return RunFolder(p, d, arrays)
+
+
+def _refuse_stopped(p: Path, summary: Path) -> None:
+    """A run that stopped before its end (summary.json outcome aborted or interrupted,
+    emulator/outcome.py) has no results to read: InputError saying why it stopped."""
+    try:
+        d = json.loads(summary.read_text())
+    except (OSError, ValueError):
+        return
+    if isinstance(d, dict) and d.get("outcome") in ("aborted", "interrupted"):
+        at = d.get("stopped_at_scene_s")
+        when = f" at scene time {at:.2f} s" if isinstance(at, (int, float)) else ""
+        raise InputError(f"{p}: the run was {d['outcome']}{when}: {d.get('reason')}")
