@@ -158,3 +158,25 @@ def test_a_full_disk_is_named_in_the_abort_message(tiny_folder):
     assert len(abort) == 1, p.stderr
     assert "ENOSPC" in abort[0] and str(out) in abort[0], abort[0]
     assert not _node_pids(out)
+
+
+def test_a_read_only_run_folder_is_one_line(tmp_path):
+    d = tmp_path / "ro"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(d)]).returncode:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        p = subprocess.run(
+            [sys.executable, "-m", "can_hil.cli", *RUN, "--out", str(d / "run"), "--quiet"]
+            + ["--clock", "virtual"],
+            env=ENV,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    finally:
+        subprocess.run(["umount", "-l", str(d)], check=False)
+    assert p.returncode == 1
+    assert p.stderr.strip() == f"can-hil: error: run aborted: {d / 'run'}: EROFS (errno 30, " + (
+        "Read-only file system)"
+    ), p.stderr

@@ -68,6 +68,11 @@ def run(a: argparse.Namespace) -> int:
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # the run folder itself: read-only, full, not ours
+        from can_hil.emulator.outcome import os_error_text
+
+        print(f"can-hil: error: run aborted: {os_error_text(exc, out)}", file=sys.stderr)
+        return 1
     if a.json:
         print(jsonsafe.dumps(d))
     elif d.get("emulated"):  # the full vehicle's summary
