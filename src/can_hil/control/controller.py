@@ -46,8 +46,6 @@ def default_for(full: bool) -> str:
     """The built-in controller a command uses when none is named: DEFAULT on the quarter
     car, DEFAULT_FULL on the full vehicle."""
     return DEFAULT_FULL if full else DEFAULT
-
-
 # Largest magnitude accepted in a controller matrix (the paper's gains stay below 1e4):
 # beyond it the product of two entries overflows double precision, so the numbers
 # become inf/NaN before any check of the loop could say why.
