@@ -431,6 +431,13 @@ def test_dead_ecu_aborts_the_run_cleanly(tmp_path):
         lambda: not any(_role_pids(r, tmp_path) for r in ("rig", "sensor", "shaper", "bench")), 10
     )
     assert_cleaned_up(tmp_path)
+    # the folder says what it holds and why the run stopped, and when
+    d = json.loads((tmp_path / "summary.json").read_text())
+    assert d["outcome"] == "aborted"
+    assert "actuator ECU" in d["reason"] and "died" in d["reason"]
+    assert 0.0 <= d["stopped_at_scene_s"] < 10.0 and d["stopped_at"] > d["started_at"]
+    assert d["recorded"]["bus_log_frames"] > 0 and d["recorded"]["sensor_samples"] > 0
+    assert "bus.log" in d["recorded"]["files_bytes"]
 
 
 def test_ctrl_c_stops_everything(tmp_path):
@@ -455,6 +462,10 @@ def test_ctrl_c_stops_everything(tmp_path):
         10,
     )
     assert_cleaned_up(tmp_path)
+    d = json.loads((tmp_path / "summary.json").read_text())
+    assert d["outcome"] == "interrupted" and "SIGINT" in d["reason"]
+    # None: interrupted before the scene started (the nodes were still starting)
+    assert d["stopped_at_scene_s"] is None or 0.0 <= d["stopped_at_scene_s"] < 10.0
 
 
 def test_secoc_bump_with_attacks(tmp_path, bump_run):
@@ -573,6 +584,8 @@ def test_a_node_stopped_past_its_deadlines_makes_the_run_say_so(tmp_path):
     assert act["late_max_ms"] >= 25.0 and act["late_over_hard_ms"] >= 20, act
     reason = next(r for r in v["reasons"] if r.startswith("actuator: "))
     assert f"worst {act['late_max_ms']:.1f} ms" in reason
+    assert s["outcome"] == "not real time" and reason in s["reason"]
+    assert s["stopped_at_scene_s"] == 3.0
     assert f"  - {reason}" in lines  # the reasons follow the verdict
     # the timing figures are printed, the comparison with offline is not
     assert any(ln.split()[:1] == ["actuator"] for ln in lines if ln.startswith("    "))

@@ -22,6 +22,12 @@ exit status:
      to explain it; the verdict, its reasons and the timing figures are printed, the
      ride numbers are not valid and summary.json keeps them under "ride_not_valid"
   130  interrupted (Ctrl-C or SIGTERM); every process stopped
+summary.json says how the run ended, whatever the ending: "outcome" completed | not
+real time | aborted | interrupted, "reason", "stopped_at_scene_s", "started_at" and
+"stopped_at" (UTC); an aborted or interrupted run's also "recorded": what the folder
+holds until then.  Every node dies with `can-hil run` (also on SIGKILL), and a run
+reclaims at its start the network namespace and shared-memory block a killed run
+left (one line says so; only a run's whose process is gone).
 """
 
 
@@ -61,6 +67,11 @@ def run(a: argparse.Namespace) -> int:
         )
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the run folder itself: read-only, full, not ours
+        from can_hil.emulator.outcome import os_error_text
+
+        print(f"can-hil: error: run aborted: {os_error_text(exc, out)}", file=sys.stderr)
         return 1
     if a.json:
         print(jsonsafe.dumps(d))
