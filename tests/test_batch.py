@@ -15,6 +15,11 @@ from can_hil.sim.simulate import simulate
 FLOATS = (
     "rms_accel_mps2",
     "aw_rms_mps2",  # the Wk filter state carried across chunks (chunk=333 below)
+    "crest_factor",
+    "mtvv_mps2",  # the running window carried across chunks
+    "vdv_mps175",
+    "mtvv_aw_ratio",
+    "vdv_aw_ratio",
     "peak_accel_mps2",
     "max_suspension_deflection_m",
     "max_normalized_tyre_load",

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from can_hil.commands.options import build_scenario, scenario_args, vehicle_args
+from can_hil.sim.wk import format_iso2631
 
 
 def format_summary(d: dict) -> str:
@@ -15,6 +16,7 @@ def format_summary(d: dict) -> str:
         ("RMS body acceleration", f"{d['rms_accel_mps2']:.4f} m/s^2"),
         ("peak body acceleration", f"{d['peak_accel_mps2']:.4f} m/s^2"),
         ("Wk-weighted RMS a_w", f"{d['aw_rms_mps2']:.4f} m/s^2 (ISO 2631-1)"),
+        ("ISO 2631-1 6.3", format_iso2631(d)),
         (
             "max suspension deflection",
             f"{d['max_suspension_deflection_m'] * 1e3:.2f} mm "

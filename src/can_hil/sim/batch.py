@@ -52,7 +52,7 @@ from can_hil.errors import InputError
 from can_hil.model.plant import G, discretize_plant
 from can_hil.model.scenario import Scenario
 from can_hil.sim.metrics import summary_values
-from can_hil.sim.wk import wk_discrete
+from can_hil.sim.wk import MTVV_TAU_S, iso2631_values, wk_discrete
 
 # steps whose exogenous inputs and states are held at once: about CHUNK_CELLS / B (in
 # [25, 100]), so a chunk's states (4 x 8 bytes a loop and step, 1.6 MB) stay in cache for
@@ -78,6 +78,10 @@ class BatchResult:
     rms_force: np.ndarray  # N
     missing_history: np.ndarray
     aw_rms: np.ndarray  # m/s^2, ISO 2631-1 Wk-weighted r.m.s. (sim/wk.py), filter from rest
+    aw_peak: np.ndarray  # m/s^2, max |a_w| (the crest factor's numerator)
+    mtvv: np.ndarray  # m/s^2, ISO 2631-1 MTVV (sim.wk.mtvv, tau = 1 s)
+    vdv: np.ndarray  # m/s^1.75, ISO 2631-1 VDV (sim.wk.vdv)
+    duration_s: float = 0.0  # s, the record's length T (n_steps dt)
 
     def summaries(self) -> list[dict]:
         """One dict per loop with the keys of sim.metrics.summary (`simulate --json`)."""
@@ -93,6 +97,13 @@ class BatchResult:
                 int(self.transmitted[b]),
             )
             | {"aw_rms_mps2": float(self.aw_rms[b])}
+            | iso2631_values(
+                float(self.aw_rms[b]),
+                float(self.aw_peak[b]),
+                float(self.mtvv[b]),
+                float(self.vdv[b]),
+                self.duration_s,
+            )
             for b in range(self.rms_accel.size)
         ]
 
@@ -236,6 +247,15 @@ class _Accumulators:
         self.aout = np.empty((chunk + nz, B))
         self.tmp = np.empty((chunk, B))
         self.ss_aw = np.zeros(B)
+        self.s4_aw = np.zeros(B)  # sum of a_w^4 (VDV)
+        self.pk_aw = np.zeros(B)
+        # MTVV: the running sum S_k of a_w^2; slot k mod W of the ring holds S_{k-W}
+        # (zero before the record), so the window sum of step k is S_k - ring[k mod W]
+        self.W = max(1, round(MTVV_TAU_S / dt))
+        self.ring = np.zeros((self.W, B))
+        self.S = np.zeros(B)
+        self.k = 0
+        self.mx_win = np.zeros(B)
         self.ss_acc = np.zeros(B)
         self.ss_uf = np.zeros(B)
         self.pk_acc = np.zeros(B)
@@ -267,6 +287,19 @@ class _Accumulators:
         self.ain[-nz:] = aout[n:]  # the filter state for the next chunk
         aw = aout[:n]
         self.ss_aw += np.einsum("kb,kb->b", aw, aw)
+        a2 = np.square(aw, out=tmp)
+        self.s4_aw += np.einsum("kb,kb->b", a2, a2)
+        np.maximum(self.pk_aw, _absmax(aw), out=self.pk_aw)
+        S = np.cumsum(a2, axis=0)
+        S += self.S
+        self.S = S[-1].copy()
+        for lo in range(0, n, self.W):  # chunks longer than the window: in pieces of W
+            hi = min(n, lo + self.W)
+            slots = (self.k + np.arange(lo, hi)) % self.W
+            win = S[lo:hi] - self.ring[slots]
+            np.maximum(self.mx_win, win.max(axis=0), out=self.mx_win)
+            self.ring[slots] = S[lo:hi]
+        self.k += n
         self.ss_uf += np.einsum("kb,kb->b", UF, UF)
         np.maximum(self.pk_acc, _absmax(accel), out=self.pk_acc)
         np.maximum(self.pk_uf, _absmax(UF), out=self.pk_uf)
@@ -289,6 +322,10 @@ class _Accumulators:
             rms_force=np.sqrt(self.ss_uf / n_steps),
             missing_history=missing,
             aw_rms=np.sqrt(self.ss_aw / n_steps),
+            aw_peak=self.pk_aw,
+            mtvv=np.sqrt(np.maximum(self.mx_win, 0.0) * self.dt / MTVV_TAU_S),
+            vdv=(self.s4_aw * self.dt) ** 0.25,
+            duration_s=n_steps * self.dt,
         )
 
 

@@ -34,7 +34,9 @@ def summary(
     """The keys every run reports (`can-hil simulate --json`, `summary.json`).
 
     dt: the record's step (s); with it, `aw_rms_mps2` = ISO 2631-1 Wk-weighted r.m.s.
-    acceleration a_w (m/s^2, `sim/wk.py`, causal filter from rest over the record).
+    acceleration a_w (m/s^2, `sim/wk.py`, causal filter from rest over the record) and
+    the additional methods of ISO 2631-1 6.3 on the same weighted signal: `crest_factor`,
+    `mtvv_mps2`, `vdv_mps175`, `mtvv_aw_ratio`, `vdv_aw_ratio` (sim.wk.iso2631_values).
     """
     d = summary_values(
         rms(accel),
@@ -47,9 +49,9 @@ def summary(
         transmitted,
     )
     if dt is not None:
-        from can_hil.sim.wk import aw_rms
+        from can_hil.sim.wk import iso2631
 
-        d["aw_rms_mps2"] = aw_rms(accel, dt)
+        d.update(iso2631(accel, dt))
     return d
 
 
@@ -65,8 +67,8 @@ def summary_values(
 ) -> dict[str, float | int | bool | None]:
     """summary() from the run's statistics (m/s^2, m, 1, N), as the batched simulator keeps them.
 
-    a_w (`aw_rms_mps2`) is added by the caller: summary() for a single run, the
-    batched simulator from its Wk filter carried across chunks."""
+    a_w (`aw_rms_mps2`) and the ISO 2631-1 6.3 keys are added by the caller: summary()
+    for a single run, the batched simulator from its Wk filter carried across chunks."""
     return {
         "rms_accel_mps2": float(rms_accel),
         "peak_accel_mps2": float(peak_accel),

@@ -21,11 +21,12 @@ from can_hil.model.vehicle import CORNERS, corner_seeds
 from can_hil.model.vehicle_setup import format_params
 from can_hil.sim.metrics import rms, transmission_rate
 from can_hil.sim.vehicle import VehicleResult
+from can_hil.sim.wk import format_iso2631
 
 
 def vehicle_summary(sc: Scenario, res: VehicleResult, seeds: list[int] | None = None):
     """The JSON object of one full-vehicle run (SI units in every key name)."""
-    from can_hil.sim.wk import aw_rms
+    from can_hil.sim.wk import iso2631
 
     dt = float(res.t[1] - res.t[0]) if res.t.size > 1 else sc.step_s
     heave, pitch, roll = res.acc.T
@@ -44,7 +45,7 @@ def vehicle_summary(sc: Scenario, res: VehicleResult, seeds: list[int] | None = 
         "max_normalized_tyre_load": float(np.max(np.abs(res.tyre_load))),
         "max_actuator_force_n": float(np.max(np.abs(res.uf))),
         "rms_actuator_force_n": rms(res.uf),
-        "aw_rms_mps2": aw_rms(heave, dt),
+        **iso2631(heave, dt),  # a_w and ISO 2631-1 6.3 (crest factor, MTVV, VDV) of heave
         "heave_rms_mps2": rms(heave),
         "heave_max_mps2": float(np.max(np.abs(heave))),
         "pitch_rms_radps2": rms(pitch),
@@ -166,6 +167,7 @@ def format_vehicle(d: dict[str, Any]) -> str:
         ("pitch accel RMS / max", pair("pitch", ang)),
         ("roll accel RMS / max", pair("roll", ang)),
         ("Wk-weighted heave a_w", f"{d['aw_rms_mps2']:.4f} m/s^2 (ISO 2631-1)"),
+        ("heave ISO 2631-1 6.3", format_iso2631(d)),
         (
             "packets (4 corners)",
             f"{d['transmitted']} transmitted / {d['sampled']} sampled"

@@ -111,3 +111,87 @@ def aw_rms(acc: np.ndarray, dt: float, band_limited: bool = True) -> float:
     """ISO 2631-1 frequency-weighted r.m.s. acceleration a_w (m/s^2) over the whole record."""
     a = aw_filter(acc, dt, band_limited)
     return float(np.sqrt(np.mean(a * a)))
+
+
+#: ISO 2631-1 6.3.2: the integration time of the running r.m.s. behind MTVV (s)
+MTVV_TAU_S = 1.0
+#: ISO 2631-1 6.3.3: above these ratios the basic method (a_w) underestimates the
+#: effect of shocks and MTVV or VDV is to be reported beside it
+MTVV_RATIO_LIMIT = 1.5
+VDV_RATIO_LIMIT = 1.75
+CREST_FACTOR_LIMIT = 9.0
+
+
+def running_rms(aw: np.ndarray, dt: float, tau: float = MTVV_TAU_S) -> np.ndarray:
+    """ISO 2631-1 eq. 6.2: the running r.m.s. of the weighted acceleration aw (m/s^2),
+    a_w(t0) = [1/tau integral_{t0 - tau}^{t0} a_w(t)^2 dt]^(1/2), integration time tau (s),
+    one value per sample (m/s^2).  Before the record the signal is taken as zero (the
+    filter is at rest there), so the first tau seconds average over part of a window."""
+    a2 = np.square(np.asarray(aw, dtype=float))
+    w = max(1, round(tau / dt))
+    cs = np.cumsum(a2)
+    win = cs.copy()
+    win[w:] -= cs[:-w]
+    return np.sqrt(np.maximum(win, 0.0) * dt / tau)
+
+
+def mtvv(aw: np.ndarray, dt: float, tau: float = MTVV_TAU_S) -> float:
+    """ISO 2631-1 eq. 6.4: maximum transient vibration value, the largest running r.m.s.
+    (eq. 6.2, tau = 1 s) over the record (m/s^2); aw the weighted acceleration (m/s^2)."""
+    return float(np.max(running_rms(aw, dt, tau))) if np.size(aw) else 0.0
+
+
+def vdv(aw: np.ndarray, dt: float) -> float:
+    """ISO 2631-1 eq. 6.5: fourth-power vibration dose value
+    (integral a_w(t)^4 dt)^(1/4) over the record (m/s^1.75); aw in m/s^2, dt in s."""
+    a2 = np.square(np.asarray(aw, dtype=float))
+    return float((np.sum(a2 * a2) * dt) ** 0.25)
+
+
+def iso2631_values(
+    aw_rms_mps2: float, aw_peak_mps2: float, mtvv_mps2: float, vdv_mps175: float, T_s: float
+) -> dict[str, float | None]:
+    """The keys of the additional methods of ISO 2631-1 6.3 from the record's a_w (m/s^2),
+    peak |a_w| (m/s^2), MTVV (m/s^2), VDV (m/s^1.75) and duration T (s):
+
+      crest_factor   peak |a_w| / a_w (6.2.1; above 9 the basic method may not suffice)
+      mtvv_mps2      MTVV, tau = 1 s (6.3.2)
+      vdv_mps175     VDV (6.3.3)
+      mtvv_aw_ratio  MTVV / a_w (6.3.3: additional method important above 1.5)
+      vdv_aw_ratio   VDV / (a_w T^(1/4)) (6.3.3: above 1.75)
+
+    The ratios are None when a_w is 0 (no vibration)."""
+    ok = aw_rms_mps2 > 0.0
+    return {
+        "crest_factor": float(aw_peak_mps2 / aw_rms_mps2) if ok else None,
+        "mtvv_mps2": float(mtvv_mps2),
+        "vdv_mps175": float(vdv_mps175),
+        "mtvv_aw_ratio": float(mtvv_mps2 / aw_rms_mps2) if ok else None,
+        "vdv_aw_ratio": float(vdv_mps175 / (aw_rms_mps2 * T_s**0.25)) if ok else None,
+    }
+
+
+def iso2631(acc: np.ndarray, dt: float) -> dict[str, float | None]:
+    """ISO 2631-1 of an unweighted acceleration record acc (m/s^2, step dt s): a_w
+    (`aw_rms_mps2`) and the additional methods of 6.3 (iso2631_values), all from one
+    causal Wk filter from rest (aw_filter)."""
+    a = aw_filter(acc, dt)
+    r = float(np.sqrt(np.mean(a * a))) if a.size else 0.0
+    pk = float(np.max(np.abs(a))) if a.size else 0.0
+    return {"aw_rms_mps2": r} | iso2631_values(r, pk, mtvv(a, dt), vdv(a, dt), a.size * dt)
+
+
+def format_iso2631(d: dict) -> str:
+    """One line: crest factor, MTVV, VDV and the ratios against the ISO 2631-1 limits."""
+    if d.get("crest_factor") is None:
+        return f"no vibration (a_w = 0); MTVV {d['mtvv_mps2']:.4f} m/s^2"
+
+    def cmp(v: float, lim: float) -> str:
+        return f"{v:.2f} {'>' if v > lim else '<='} {lim:g}"
+
+    return (
+        f"crest factor {cmp(d['crest_factor'], CREST_FACTOR_LIMIT)}, "
+        f"MTVV {d['mtvv_mps2']:.4f} m/s^2 (MTVV/a_w {cmp(d['mtvv_aw_ratio'], MTVV_RATIO_LIMIT)}), "
+        f"VDV {d['vdv_mps175']:.4f} m/s^1.75 "
+        f"(VDV/(a_w T^1/4) {cmp(d['vdv_aw_ratio'], VDV_RATIO_LIMIT)})"
+    )

@@ -32,7 +32,10 @@ RECORD = "campaign.json"
 ROWS = "rows"
 
 #: Parquet columns: (name, pyarrow type name), in order.  aw_rms_mps2: ISO 2631-1
-#: Wk-weighted r.m.s. body acceleration a_w (m/s^2, sim/wk.py).
+#: Wk-weighted r.m.s. body acceleration a_w (m/s^2, sim/wk.py); beside it the additional
+#: methods of ISO 2631-1 6.3 on the same weighted signal (sim.wk.iso2631_values): crest
+#: factor (1), MTVV (m/s^2, tau = 1 s), VDV (m/s^1.75) and the ratios MTVV / a_w and
+#: VDV / (a_w T^(1/4)) (1; null when a_w = 0).
 COLUMNS: tuple[tuple[str, str], ...] = (
     ("run_id", "int64"),
     ("controller", "string"),
@@ -47,6 +50,11 @@ COLUMNS: tuple[tuple[str, str], ...] = (
     ("seed", "int64"),
     ("rms_accel_mps2", "float64"),
     ("aw_rms_mps2", "float64"),
+    ("crest_factor", "float64"),
+    ("mtvv_mps2", "float64"),
+    ("vdv_mps175", "float64"),
+    ("mtvv_aw_ratio", "float64"),
+    ("vdv_aw_ratio", "float64"),
     ("peak_accel_mps2", "float64"),
     ("sampled", "int64"),
     ("transmitted", "int64"),

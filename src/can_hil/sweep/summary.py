@@ -13,6 +13,8 @@ import numpy as np
 METRICS = (
     ("rms_accel_mps2", "m/s^2", 1.0, "m/s^2"),
     ("aw_rms_mps2", "m/s^2", 1.0, "m/s^2"),
+    ("mtvv_mps2", "m/s^2", 1.0, "m/s^2"),
+    ("vdv_mps175", "m/s^1.75", 1.0, "m/s^1.75"),
     ("peak_accel_mps2", "m/s^2", 1.0, "m/s^2"),
     ("max_suspension_deflection_m", "m", 1e3, "mm"),
     ("max_normalized_tyre_load", "1", 1.0, "1"),
