@@ -33,6 +33,12 @@ failure_rho = [0.0, 0.2]
 N_RUNS = 2 * 2 * 2 * 2 * 6
 FLOATS = (
     "rms_accel_mps2",
+    "aw_rms_mps2",
+    "crest_factor",  # ISO 2631-1 6.3 columns (sim.wk.iso2631_values)
+    "mtvv_mps2",
+    "vdv_mps175",
+    "mtvv_aw_ratio",
+    "vdv_aw_ratio",
     "peak_accel_mps2",
     "max_suspension_deflection_m",
     "max_normalized_tyre_load",
