@@ -1,7 +1,9 @@
-"""Reading a candump log through the DBC: what crossed the bus, and when.
+"""Reading a bus log through the DBC: what crossed the bus, and when.
 
-A log is what `candump -L` writes (python-can's CanutilsLogWriter writes the
-same).  Scene time 0 is LEAD_S after the RunControl START frame in the log.
+The emulator's log (bus.log) is what `candump -L` writes (python-can's
+CanutilsLogWriter writes the same); read() takes any format can.logfile reads
+(.log, .asc, .blf, .trc, ... by suffix).  Scene time 0 is LEAD_S after the
+RunControl START frame in the log.
 """
 
 from __future__ import annotations
@@ -12,8 +14,8 @@ from pathlib import Path
 
 import can
 
-from can_hil.can import candump, sequence
 from can_hil.can import frames as fr
+from can_hil.can import logfile, sequence
 from can_hil.can.frames import LEAD_S
 
 # bits of a classic CAN data frame with an 11-bit ID and 8 data bytes, before stuffing
@@ -66,7 +68,7 @@ def read(path: str | Path) -> BusLog:
         for base in (fr.SENSOR_SAMPLE, fr.SENSOR_SAMPLE_DELIVERED)
         for c in fr.CORNERS
     }
-    for m in candump.read(path):
+    for m in logfile.read(path):
         d = fr.decode(_view(m))
         frames.append((m.timestamp, m, d))
         if not d.ok:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import can
 
-from can_hil.can import candump, sequence
 from can_hil.can import frames as fr
+from can_hil.can import logfile, sequence
 from can_hil.can.bus import open_bus
 from can_hil.can.frames import LEAD_S
 from can_hil.errors import InputError
@@ -60,7 +60,7 @@ def dump_log(path: Path, h: float, limit: int | None = None) -> int:
     if not path.is_file():
         raise InputError(f"no such log file: {path}")
     dm = Dumper(h)
-    for i, m in enumerate(candump.read(path)):
+    for i, m in enumerate(logfile.read(path)):
         if limit is not None and i >= limit:
             break
         print(dm.line(m), flush=True)

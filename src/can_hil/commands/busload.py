@@ -1,4 +1,4 @@
-"""`can-hil busload`: frames per second and bus load of a candump log."""
+"""`can-hil busload`: frames per second and bus load of a bus log (candump, ASC, BLF, TRC, ...)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from can_hil import jsonsafe
+from can_hil.commands.options import LOG_HELP
 
 
 def run(a: argparse.Namespace) -> int:
@@ -53,8 +54,8 @@ def run(a: argparse.Namespace) -> int:
 
 
 def add_subparser(sub: Any) -> argparse.ArgumentParser:
-    p = sub.add_parser("busload", help="frames per second and bus load of a candump log")
-    p.add_argument("log")
+    p = sub.add_parser("busload", help="frames per second and bus load of a bus log")
+    p.add_argument("log", help=LOG_HELP)
     p.add_argument("--bitrate", type=float, default=500_000.0, help="bit/s")
     p.add_argument("--h", type=float, default=0.02, help="sampling period (s)")
     p.add_argument(

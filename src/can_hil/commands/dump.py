@@ -1,10 +1,12 @@
-"""`can-hil dump`: decode a candump log (or live traffic) through the DBC."""
+"""`can-hil dump`: decode a bus log (candump, ASC, BLF, TRC, ...) or live traffic via the DBC."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 from typing import Any
+
+from can_hil.commands.options import LOG_HELP
 
 
 def run(a: argparse.Namespace) -> int:
@@ -19,8 +21,8 @@ def run(a: argparse.Namespace) -> int:
 
 
 def add_subparser(sub: Any) -> argparse.ArgumentParser:
-    p = sub.add_parser("dump", help="decode a candump log (or live traffic) through the DBC")
-    p.add_argument("log", nargs="?", help="candump -L log file; omit for live traffic")
+    p = sub.add_parser("dump", help="decode a bus log (or live traffic) through the DBC")
+    p.add_argument("log", nargs="?", help=f"bus log; omit for live traffic. {LOG_HELP}")
     p.add_argument("--h", type=float, default=0.02, help="sampling period (s) for delays")
     p.add_argument("--limit", type=int, help="stop after N frames")
     p.set_defaults(func=run)

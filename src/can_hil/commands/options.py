@@ -7,6 +7,12 @@ import math
 
 from can_hil.errors import InputError
 
+#: the log formats `can-hil dump` and `can-hil busload` read (can/logfile.py)
+LOG_HELP = (
+    "Format by suffix: .log candump -L (and any other suffix), .asc, .blf, .csv, .trc, .db "
+    "(python-can's readers), .mf4 with asammdf installed; X.gz compressed"
+)
+
 
 def scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="bump", help="bump | random | sine | path/to/file.toml")

@@ -39,6 +39,13 @@ def run(a: argparse.Namespace) -> int:
     if c is None:
         raise InputError("the emulator needs a controller (passive has no network to emulate)")
     out = Path(a.out)
+    if a.log_format == "trc" and a.secoc:
+        raise InputError(
+            "--log-format trc cannot hold the CAN FD frames of --secoc (python-can's TRC "
+            "writer has no CAN FD): choose asc or blf"
+        )
+    for suf in LOG_COPY_SUFFIXES:  # a copy from an earlier run in this folder
+        (out / f"bus{suf}").unlink(missing_ok=True)
     try:
         d = run_emulation(
             sc,
@@ -62,6 +69,10 @@ def run(a: argparse.Namespace) -> int:
     except RunFailed as exc:
         print(f"can-hil: error: run aborted: {exc}", file=sys.stderr)
         return 1
+    copy = _log_copy(out, a.log_format)
+    if copy is not None:
+        d["bus_log_copy"] = copy
+        (out / "summary.json").write_text(jsonsafe.dumps(d, indent=2) + "\n")
     if a.json:
         print(jsonsafe.dumps(d))
     elif d.get("emulated"):  # the full vehicle's summary
@@ -71,10 +82,32 @@ def run(a: argparse.Namespace) -> int:
     else:
         print(format_run(d))
     print(f"run folder: {out}", file=sys.stderr)
+    if copy is not None:
+        print(
+            f"bus log copy: {out / copy['file']} ({copy['frames']} frames, {copy['format']})",
+            file=sys.stderr,
+        )
     if not d["realtime"]["kept"]:
         print(f"can-hil run: {verdict.NOT_KEPT}: exit status 3", file=sys.stderr)
         return verdict.EXIT_NOT_REAL_TIME
     return 0
+
+
+LOG_COPY_SUFFIXES = (".asc", ".blf", ".trc")
+
+
+def _log_copy(out: Path, fmt: str) -> dict[str, Any] | None:
+    """--log-format: bus.log (candump, the file the product's own readers take) copied
+    into out/bus.<fmt> once the run has ended, through python-can's can.Logger; the
+    summary.json key `bus_log_copy` (None for candump: bus.log is that format)."""
+    from can_hil.can import logfile
+
+    suf = logfile.WRITE_FORMATS[fmt]
+    if suf == ".log" or not (out / "bus.log").is_file():
+        return None
+    dst = out / f"bus{suf}"
+    n = logfile.convert(out / "bus.log", dst)
+    return {"file": dst.name, "format": logfile.FORMAT_NAMES[suf], "frames": n, "from": "bus.log"}
 
 
 def _secoc_key(a: argparse.Namespace) -> bytes | None:
@@ -156,6 +189,14 @@ def add_subparser(sub: Any) -> argparse.ArgumentParser:
         default="real-time",
         help="real-time (default: every node on CLOCK_MONOTONIC) | virtual (lock-step: time "
         "advances when every node has done its work; the same result on any host)",
+    )
+    p.add_argument(
+        "--log-format",
+        choices=("candump", "asc", "blf", "trc"),
+        default="candump",
+        help="candump (default: bus.log only) | asc | blf | trc: also bus.asc / bus.blf / "
+        "bus.trc, bus.log converted once the run has ended (python-can's writers; trc has "
+        "no CAN FD, so not with --secoc); bus.log stays candump",
     )
     vehicle_args(p)
     p.add_argument("--json", action="store_true", help="print summary.json")
