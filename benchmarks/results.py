@@ -34,14 +34,23 @@ import ride_table as rt  # noqa: E402
 from can_hil.control import controller as ctl  # noqa: E402
 from can_hil.model import scenario as scn  # noqa: E402
 from can_hil.model.plant import QuarterCar  # noqa: E402
+from can_hil.sim.metrics import run_summary  # noqa: E402
 from can_hil.sim.report import PAPER_PACKETS_30KMH, run_report  # noqa: E402
+from can_hil.sim.simulate import simulate  # noqa: E402
 from can_hil.sim.vehicle_report import run_vehicle_report  # noqa: E402
+from can_hil.sim.wk import CREST_FACTOR_LIMIT, MTVV_RATIO_LIMIT, VDV_RATIO_LIMIT  # noqa: E402
 
 RESULTS = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 BEGIN, END = "<!-- results:readme begin -->", "<!-- results:readme end -->"
 NFT = ROOT / "controllers" / "nft-paper-example.json"
 VEHICLE = "scenarios/vehicle-bump-both.toml"
+SHOCK = [  # (label, controller spec) of the ISO 2631-1 6.3 table on the bump
+    ("passive", "passive"),
+    ("paper", "paper"),
+    ("nft-paper-example", str(NFT)),
+    ("comfort-sampled", "comfort-sampled"),
+]
 DESIGNS = [  # Theorem-2 designs on the bump, beside the published controller
     ("`paper` (eq. 51)", "paper"),
     ("`controllers/ft-paper-example.json`", "controllers/ft-paper-example.json"),
@@ -98,12 +107,14 @@ def compute() -> dict:
     (sampled,) = rt.measure(_load("comfort-sampled"), [bump], "rms")
     fast_speed = 108.0  # km/h: V read as m/s where km/h is written (30 m/s = 108 km/h)
     (fast,) = rt.measure(None, [bump.with_speed(fast_speed)], "rms")
+    shock = [(label, run_summary(bump, label, simulate(bump, _load(spec))))
+             for label, spec in SHOCK]  # fmt: skip
     af = ctl.load("paper").vertices[0].Af  # type: ignore[union-attr]
     slow = min(np.linalg.eigvals(af), key=lambda z: abs(z.real))
     return {
         "bump": bump, "report": rep, "vehicle": vrep, "designs": designs, "ride": ride,
         "passive": pas, "limit": rt.physical_limit(), "sampled": sampled,
-        "fast": (fast_speed, fast), "slow_mode": slow,
+        "fast": (fast_speed, fast), "slow_mode": slow, "shock": shock,
     }  # fmt: skip
 
 
@@ -223,6 +234,34 @@ def _vehicle(r: dict) -> list[str]:
         out += ["", "Corner delay seeds of the controlled runs: "
                 + ", ".join(f"{c} {s}" for c, s in seeds.items()) + "."]  # fmt: skip
     return out
+
+
+def _shock_verdict(r: dict) -> str:
+    ds = [d for _, d in r["shock"]]
+    both = all(
+        d["mtvv_aw_ratio"] > MTVV_RATIO_LIMIT and d["vdv_aw_ratio"] > VDV_RATIO_LIMIT for d in ds
+    )
+    crest = max(d["crest_factor"] for d in ds)
+    return (
+        ("every run below is above both" if both else "not every run below is above both")
+        + f", while the largest crest factor is {crest:.2f} "
+        + ("(above 9)" if crest > CREST_FACTOR_LIMIT else "(below 9)")
+    )
+
+
+def _shock(r: dict) -> list[str]:
+    lines = [
+        "| controller | a_w m/s^2 | crest factor | MTVV m/s^2 | MTVV / a_w | VDV m/s^1.75 "
+        "| VDV / (a_w T^1/4) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for label, d in r["shock"]:
+        lines.append(
+            f"| {label} | {d['aw_rms_mps2']:.4f} | {d['crest_factor']:.2f} | "
+            f"{d['mtvv_mps2']:.4f} | {d['mtvv_aw_ratio']:.2f} | {d['vdv_mps175']:.4f} | "
+            f"{d['vdv_aw_ratio']:.2f} |"
+        )
+    return lines
 
 
 def _designs(r: dict) -> list[str]:
@@ -387,6 +426,17 @@ def results_md(r: dict) -> str:
         "",
         "Why no certified controller reaches more on the random roads, and what binds: "
         "`docs/comfort.md` sections 5-6.",
+        "",
+        "## 5. The bump as a shock: ISO 2631-1 6.3 (`can-hil simulate --json`)",
+        "",
+        "The built-in bump at 30 km/h, delay seed 0, T = 10 s; every figure on the "
+        "Wk-weighted body acceleration (`sim/wk.py`, `docs/comfort.md` section 1): crest "
+        "factor = peak |a_w(t)| / a_w, MTVV = the largest running RMS with tau = 1 s "
+        "(eq. 6.2), VDV = (integral a_w^4 dt)^1/4.  ISO 2631-1 6.3.3 judges the "
+        f"additional methods important above MTVV / a_w = {MTVV_RATIO_LIMIT:g} and "
+        f"VDV / (a_w T^1/4) = {VDV_RATIO_LIMIT:g}: {_shock_verdict(r)}.",
+        "",
+        *_shock(r),
         "",
     ]
     return "\n".join(lines)
