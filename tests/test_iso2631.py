@@ -121,3 +121,22 @@ def test_full_vehicle_heave_keys():
     for k, v in ref.items():
         assert d[k] == pytest.approx(v, rel=1e-12), k
     assert "MTVV" in format_vehicle(d)
+
+
+@pytest.mark.parametrize("chunk", [1, 333, 1000, 2500])
+def test_batch_carries_the_mtvv_window_across_chunks(chunk):
+    """The batched simulator's running window (a ring of W = 1 s of sums) gives the single
+    run's MTVV and VDV for chunks shorter than, equal to and longer than the window."""
+    from dataclasses import replace
+
+    from can_hil.model.scenario import load
+    from can_hil.sim.batch import simulate_batch
+    from can_hil.sim.simulate import simulate
+
+    scs = [replace(load("bump"), duration_s=4.0, seed=s) for s in (0, 1)]
+    scs[1] = scs[1].with_speed(50.0)
+    rows = simulate_batch(scs, None, chunk=chunk).summaries()
+    for sc, row in zip(scs, rows, strict=True):
+        ref = wk.iso2631(simulate(sc, None).accel, sc.step_s)
+        for k, v in ref.items():
+            assert row[k] == pytest.approx(v, rel=1e-9), (k, chunk)
