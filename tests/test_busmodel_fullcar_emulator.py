@@ -133,10 +133,10 @@ def test_a_lower_identifier_of_the_same_instant_goes_first(car_run):
 
 
 def test_heave_and_pitch_match_the_offline_full_car_on_the_model(car_run):
-    """Within 2 % of the offline full car on the bus model, on a run that kept real
-    time; a run that did not says so and the test reports its reasons."""
-    out, s, _, proc = car_run
-    ride_numbers(s, proc.returncode)  # a run that did not keep real time proves nothing here
+    """Within 2 % of the offline full car on the bus model and equal to its own replay
+    (the run is in virtual time: its verdict holds on any host)."""
+    out, s, _, _ = car_run
+    ride_numbers(s, 0)  # the fixture asserted exit status 0
     rig = np.load(out / "rig.npz")
     from can_hil.control import controller
     from can_hil.model.scenario import load
@@ -156,8 +156,7 @@ def test_heave_and_pitch_match_the_offline_full_car_on_the_model(car_run):
 
 
 def test_clean_shutdown(car_run):
-    out, s, _, proc = car_run
-    pid = proc.pid
+    out, s, _, pid = car_run
     ns = s["bus"].rpartition("network namespace ")[2]
     assert ns.startswith("canhil-") and ns not in list_netns()
     assert not [p for p in Path("/dev/shm").glob(f"canhil-{pid}-*")]

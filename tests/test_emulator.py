@@ -148,15 +148,18 @@ def test_bump_rig_matches_offline_and_beats_passive(bump_run):
 
 def _same_run(a: Path, b: Path, sa: dict, sb: dict) -> None:
     """Two virtual runs of one scenario: the same summary (but for what names the run
-    instance: its random run id, namespace and wall time), series and bus traffic."""
-    skip = {"bus", "wall_time_s"}
+    instance: its random run id, namespace, wall-clock times, and the CPU time each node
+    measured for its steps), series and bus traffic."""
+    skip = {"bus", "wall_time_s", "run_id", "started_at", "stopped_at"}
 
-    def norm(d: dict) -> dict:
-        return {
-            k: ({kk: vv for kk, vv in v.items() if kk != "run_id"} if isinstance(v, dict) else v)
-            for k, v in d.items()
-            if k not in skip
-        }
+    def norm(d):  # noqa: ANN001, ANN202
+        if isinstance(d, dict):
+            return {
+                k: norm(v) for k, v in d.items() if k not in skip and not k.startswith("cpu_")
+            }
+        if isinstance(d, list):
+            return [norm(v) for v in d]
+        return d
 
     assert norm(sa) == norm(sb)
     for f in ("rig.npz", "actuator.npz"):

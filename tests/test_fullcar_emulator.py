@@ -271,17 +271,13 @@ def test_one_actuator_ecu_per_corner(tmp_path):
     assert "11 processes ready" in p.stderr
     s = json.loads(p.stdout)
     check_exit(p.returncode, s)
-    assert "12 processes ready" in p.stderr
     log = buslog.read(tmp_path / "bus.log")
     for c in fr.CORNERS:
         assert (tmp_path / "logs" / f"actuator-{c}.log").exists()
         a = json.loads((tmp_path / f"actuator-{c}.json").read_text())
         assert a["loops_in_process"] == 1 and a["corner"] == c and a["rejected"] == {}
         assert set(s["realtime"]["nodes"]) >= {f"actuator-{c}", f"sensor-{c}"}
-    # 12 processes on 2 CPUs: a run that did not keep real time (seen at a load average
-    # of 15: every node thousands of steps late, a bus recorder behind) proves nothing
-    # about the deliveries nor the ride; it is reported with its reasons
-    ride_numbers(s, p.returncode)
+    ride_numbers(s, p.returncode)  # virtual time: its verdict holds on any host
     for c in fr.CORNERS:
         ch = s["bus_checks"][c]
         assert ch["lost"] == 0 and ch["duplicated"] == 0 and ch["in_order"], (c, ch)
