@@ -39,6 +39,13 @@ def cli(
     )
 
 
+def shm_blocks() -> set[str]:
+    """The names of the can-hil shared-memory blocks on this machine (/dev/shm/canhil-*)."""
+    from pathlib import Path
+
+    return {p.name for p in Path("/dev/shm").glob("canhil-*")}
+
+
 @pytest.fixture
 def run_cli() -> RunCli:
     """The `cli` helper: run_cli("simulate", "--scenario", "bump") -> CompletedProcess."""

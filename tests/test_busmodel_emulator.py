@@ -13,13 +13,13 @@ import csv
 import json
 import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from can_hil.can import buslog
 from can_hil.emulator import delivery
+from conftest import cli
 
 pytestmark = [
     pytest.mark.netns,
@@ -33,13 +33,8 @@ VIRTUAL = ("--clock", "virtual")
 
 
 def run_cli(*args: str, timeout: float = 400) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", *args],
-        env=ENV,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    """conftest.cli on this module's bus (udp_multicast in a private namespace)."""
+    return cli(*args, timeout=timeout, env=ENV)
 
 
 CANBUS = '[network]\ndelay = "canbus"\nbitrate = 500000\nbackground_load = 0.4\n'

@@ -26,6 +26,7 @@ from can_hil.can import buslog
 from can_hil.can import frames as fr
 from can_hil.can.netns import list_netns
 from can_hil.emulator import delivery, stallmon
+from conftest import cli, shm_blocks
 from rt_verdict import check_exit, ride_numbers
 
 pytestmark = [
@@ -41,17 +42,8 @@ TAU_M, TAU_M_MAX, H = 0.010, 0.050, 0.020
 def run_cli(
     *args: str, timeout: float = 120, env: dict | None = None
 ) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", *args],
-        env={**ENV, **(env or {})},
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
-def shm_blocks() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("canhil-*")}
+    """conftest.cli on this module's bus (udp_multicast in a private namespace)."""
+    return cli(*args, timeout=timeout, env={**ENV, **(env or {})})
 
 
 def assert_cleaned_up(out: Path) -> None:

@@ -25,6 +25,7 @@ from can_hil.can import buslog
 from can_hil.can import frames as fr
 from can_hil.can.netns import list_netns
 from can_hil.emulator import delivery, stallmon
+from conftest import cli, shm_blocks
 from rt_verdict import check_exit, ride_numbers
 
 pytestmark = [
@@ -43,17 +44,8 @@ RUN_TIMEOUT_S = 900  # the 7-DOF rig in Python, lock-step, on a busy 2-CPU machi
 def run_cli(
     *args: str, timeout: float = 180, env: dict | None = None
 ) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "can_hil.cli", *args],
-        env={**ENV, **(env or {})},
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
-
-
-def shm_blocks() -> set[str]:
-    return {p.name for p in Path("/dev/shm").glob("canhil-*")}
+    """conftest.cli on this module's bus (udp_multicast in a private namespace)."""
+    return cli(*args, timeout=timeout, env={**ENV, **(env or {})})
 
 
 def own_procs(out: Path) -> list[str]:
