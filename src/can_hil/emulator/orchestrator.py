@@ -179,29 +179,36 @@ def _ecu_cmd(role: str, a: dict) -> list[str]:
     raise ValueError(role)
 
 
-def run_emulation(
+@dataclass
+class _Plan:
+    """What a run will do, decided before anything starts (and refused there when it
+    cannot be: InputError, exit 2)."""
+
+    full: bool
+    virtual: bool
+    env_bus: dict[str, str]
+    need_ns: bool
+    desc: str
+    attacks_at: float | None
+    flood: tuple[float, float] | None
+    kill_at: float | None
+    restart_at: float | None
+    bad_at: float | None
+    test_stalls: list[tuple[str, float, float]]
+    bus_analysis: list[str] | None
+
+
+def _plan(
     sc: Scenario,
     ctrl: Controller,
-    ctrl_spec: str,
-    out: Path,
-    *,
-    interface: str | None = None,
-    channel: str | None = None,
-    law: str = "numpy",
-    inject: list[str] | None = None,
-    speed_kmh: float | None = None,
-    fault: str | None = None,
-    scenario_spec: str = "bump",
-    progress: bool = True,
-    secoc_key: bytes | None = None,
-    vehicle_argv: list[str] | None = None,
-    actuator_ecus: str = "one",
-    budget: verdict.Budget | None = None,
-    clock: str = "real-time",
-) -> dict:
-    """Run the scenario through the node processes; the summary (summarize, or
-    summarize_vehicle), with the real-time verdict against `budget` (verdict.Budget()
-    when None) in its `realtime` key."""
+    inject: list[str] | None,
+    secoc_key: bytes | None,
+    actuator_ecus: str,
+    interface: str | None,
+    channel: str | None,
+    clock: str,
+) -> _Plan:
+    """The run's bus, clock and faults from its options, every refusal first."""
     full = sc.vehicle is not None and sc.vehicle.model == "full"
     _check_full(sc, full, inject, secoc_key, actuator_ecus)
     virtual = _check_clock(clock, inject)
@@ -231,6 +238,24 @@ def run_emulation(
         stallmon.default_period()  # a bad CAN_HIL_STALLMON_PERIOD_S is refused here
     test_stalls = verdict.stalls_from_env(sc.duration_s)  # refused here when malformed
     bus_analysis = _canbus_analysis(sc, ctrl, secoc_key is not None, full)  # refused before
+    return _Plan(
+        full,
+        virtual,
+        env_bus,
+        need_ns,
+        desc,
+        attacks_at,
+        flood,
+        kill_at,
+        restart_at,
+        bad_at,
+        test_stalls,
+        bus_analysis,
+    )
+
+
+def _clear_folder(out: Path) -> None:
+    """The run folder, without the files of an earlier run in it."""
     out.mkdir(parents=True, exist_ok=True)
     (out / "logs").mkdir(exist_ok=True)
     stale = ["bus.log", "candump.log", "summary.json", "rig.npz", "sensor.json", stallmon.FILE]
@@ -242,171 +267,108 @@ def run_emulation(
     ]
     for name in stale + earlier:
         (out / name).unlink(missing_ok=True)
-    run_id = secrets.randbelow(65536)
-    shm = f"canhil-{os.getpid()}-{secrets.token_hex(3)}"
-    args = {
-        "scenario": scenario_spec,
-        "duration": sc.duration_s,
-        "seed": sc.seed,
-        "speed_kmh": speed_kmh,
-        "fault": fault,
-        "out": out,
-        "shm": shm,
-        "controller": ctrl_spec,
-        "law": law,
-        "run_id": run_id,
-        "canbus": bus_analysis is not None,
-        "full": full,
-        "vehicle_argv": list(vehicle_argv or []),
-    }
-    # every node dies with this process (emulator/resources.py)
-    env = {
-        **os.environ,
-        **env_bus,
-        "PYTHONUNBUFFERED": "1",
-        resources.PARENT_ENV: str(os.getpid()),
-    }
-    reclaimed = resources.reclaim()
-    if reclaimed:
-        print(reclaimed, file=sys.stderr, flush=True)
-    ns = PrivateNetns() if need_ns else None
-    claim = resources.Claim(ns.name if ns else None, shm, out)
-    claim.write()
-    io = RigIO(shm, create=True)
-    procs: dict[str, Proc] = {}
-    vm = VirtualMaster() if virtual else None
-    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
-    say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
-    t_start = time.monotonic()
-    # how far the run got, for the record of a run that stopped (emulator/outcome.py)
-    rec = outcome.Progress(clock=clock, duration_s=sc.duration_s)
-    if vm is not None:
-        rec.virtual_now = lambda: vm.T
-    try:
-        if ns is not None:
-            ns.create()
-        # what this run owns on the machine, so a user (or a test beside other runs)
-        # can tell its namespace and shared-memory block from another run's
-        outcome.write_atomic(
-            out / "logs" / "resources.json",
-            json.dumps({"pid": os.getpid(), "netns": ns.name if ns else None, "shm": shm}) + "\n",
+
+
+class _Nodes:
+    """The run's processes: how each one starts (its command, namespace, environment,
+    clock channel) and how they stop.  `procs` by role."""
+
+    def __init__(
+        self,
+        out: Path,
+        args: dict[str, Any],
+        env: dict[str, str],
+        ns: PrivateNetns | None,
+        vm: VirtualMaster | None,
+        say: Any,
+    ) -> None:
+        self.out, self.args, self.env, self.ns, self.vm, self.say = out, args, env, ns, vm, say
+        self.procs: dict[str, Proc] = {}
+
+    def start(self, role: str, extra: list[str] | None = None) -> Proc:
+        out, vm, say = self.out, self.vm, self.say
+        cmd = (
+            _ecu_cmd(role, self.args)
+            if role != "inject"
+            else [sys.executable, "-m", "can_hil.cli", "ecu", "inject", *(extra or [])]
         )
-        if ns is not None:
-            desc = f"{env_bus.get('CAN_INTERFACE')} {env_bus.get('CAN_CHANNEL', '')} in private "
-            desc += f"network namespace {ns.name}"
-        say(f"can-hil run: bus {desc}")
-        for line in bus_analysis or []:
-            say(f"can-hil run: {line}")
-
-        def start(role: str, extra: list[str] | None = None) -> Proc:
-            cmd = (
-                _ecu_cmd(role, args)
-                if role != "inject"
-                else [sys.executable, "-m", "can_hil.cli", "ecu", "inject", *(extra or [])]
-            )
-            if ns is not None:
-                cmd = ns.wrap(cmd)
-            lp = out / "logs" / f"{role}.log"
-            # the key goes to the ECUs that sign or verify, never to the injector
-            penv = env if role.startswith(("sensor", "actuator")) else _without_key(env)
-            ours = theirs = None
-            if vm is not None:  # the node's channel to the clock master, inherited
-                ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-                penv = {**penv, "CAN_HIL_CLOCK_FD": str(theirs.fileno())}
-            p = subprocess.Popen(
-                cmd,
-                stdout=subprocess.PIPE,
-                stderr=open(lp, "ab"),
-                env=penv,
-                stdin=subprocess.PIPE if role == "bench" else subprocess.DEVNULL,
-                text=True,
-                start_new_session=True,
-                pass_fds=() if theirs is None else (theirs.fileno(),),
-            )
-            pr = Proc(role, p, lp)
-            if vm is not None and ours is not None and theirs is not None:
-                theirs.close()
-                vm.add(role, ours, lambda: p.poll() is None)
-
-            def pump() -> None:
-                for line in p.stdout:  # type: ignore[union-attr]
-                    if line.startswith("READY"):
-                        pr.ready.set()
-                    elif line.startswith(outcome.NODE_ERROR):  # its cause, for the abort
-                        pr.error = line[len(outcome.NODE_ERROR) :].strip()
-                    elif line.strip():
-                        say(line.rstrip())
-
-            threading.Thread(target=pump, daemon=True).start()
-            procs[role] = pr
-            return pr
-
-        if env_bus.get("CAN_INTERFACE") == "socketcan" and shutil.which("candump") and not virtual:
-            # the real can-utils recorder beside ours: candump.log is what a user would see
-            ch = env_bus.get("CAN_CHANNEL") or os.environ.get("CAN_CHANNEL", "vcan0")
-            cd = subprocess.Popen(
-                ["candump", "-L", ch],
-                stdout=open(out / "candump.log", "w"),
-                stderr=open(out / "logs" / "candump.log", "w"),
-                start_new_session=True,
-                preexec_fn=resources.preexec_die_with_parent(),
-            )
-            procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
-            procs["candump"].expected_exit = True
-            procs["candump"].ready.set()
-        if stallmon.enabled() and not virtual:  # first in, last out: it witnesses the run
-            start("stallmon")
-        for role in _roles(full, actuator_ecus):
-            start(role)
-        if bad_at is not None:
-            start("inject", ["--at", str(bad_at)])
-        if attacks_at is not None:
-            start("inject", ["--at", str(attacks_at), "--attacks"])
-        if flood is not None:
-            start("inject", ["--at", str(flood[0]), "--flood-until", str(flood[1])])
-        _wait_ready(list(procs.values()))
-        say(
-            f"can-hil run: {len(procs)} processes ready; running {sc.describe()} in "
-            + ("virtual time (lock-step)" if virtual else "real time")
+        if self.ns is not None:
+            cmd = self.ns.wrap(cmd)
+        lp = out / "logs" / f"{role}.log"
+        # the key goes to the ECUs that sign or verify, never to the injector
+        penv = self.env if role.startswith(("sensor", "actuator")) else _without_key(self.env)
+        ours = theirs = None
+        if vm is not None:  # the node's channel to the clock master, inherited
+            ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            penv = {**penv, "CAN_HIL_CLOCK_FD": str(theirs.fileno())}
+        p = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=open(lp, "ab"),
+            env=penv,
+            stdin=subprocess.PIPE if role == "bench" else subprocess.DEVNULL,
+            text=True,
+            start_new_session=True,
+            pass_fds=() if theirs is None else (theirs.fileno(),),
         )
-        if vm is not None:  # the clock master runs the nodes to their end
-            rec.start_virtual(START_NS + round(LEAD_S * 1e9))
-            faults = _faults(vm, procs, start, say, kill_at, restart_at)
-            _run_virtual(vm, sc, say if progress else None, faults, procs)
-        else:
-            procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
-            procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
-        t0 = time.monotonic() + 0.5
-        if vm is None:
-            rec.t0_monotonic = t0
-        end = t0 + sc.duration_s
-        killed = restarted = False
-        last_print = 0.0
-        while vm is None:  # real time: supervise the run until the rig is done
-            t = time.monotonic()
-            scene = t - t0
-            if kill_at is not None and not killed and scene >= kill_at:
-                procs["sensor"].expected_exit = True
-                procs["sensor"].popen.kill()
-                killed = True
-                say(f"can-hil run: injected fault: killed the sensor ECU at {scene:.2f} s")
-            if restart_at is not None and killed and not restarted and scene >= restart_at:
-                start("sensor").restarted = True
-                restarted = True
-                say(f"can-hil run: restarted the sensor ECU at {scene:.2f} s")
-            for st in [s for s in test_stalls if scene >= s[1]]:
-                _stall(procs, *st, say)
-                test_stalls.remove(st)
-            _check_alive(procs, t < end - 0.05)
-            if procs["rig"].popen.poll() == 0 and t >= end:
-                break
-            if t > end + 15:
-                raise RunFailed("the rig did not finish within 15 s of the scenario's end")
-            if progress and t - last_print >= 1.0 and scene > 0:
-                say(f"  scene time {min(scene, sc.duration_s):5.1f} / {sc.duration_s:.1f} s")
-                last_print = t
-            time.sleep(0.05)
-        if vm is None:
+        pr = Proc(role, p, lp)
+        if vm is not None and ours is not None and theirs is not None:
+            theirs.close()
+            vm.add(role, ours, lambda: p.poll() is None)
+
+        def pump() -> None:
+            for line in p.stdout:  # type: ignore[union-attr]
+                if line.startswith("READY"):
+                    pr.ready.set()
+                elif line.startswith(outcome.NODE_ERROR):  # its cause, for the abort
+                    pr.error = line[len(outcome.NODE_ERROR) :].strip()
+                elif line.strip():
+                    say(line.rstrip())
+
+        threading.Thread(target=pump, daemon=True).start()
+        self.procs[role] = pr
+        return pr
+
+    def start_candump(self, env_bus: dict[str, str]) -> None:
+        """The real can-utils recorder beside ours: candump.log is what a user would see."""
+        out = self.out
+        ch = env_bus.get("CAN_CHANNEL") or os.environ.get("CAN_CHANNEL", "vcan0")
+        cd = subprocess.Popen(
+            ["candump", "-L", ch],
+            stdout=open(out / "candump.log", "w"),
+            stderr=open(out / "logs" / "candump.log", "w"),
+            start_new_session=True,
+            preexec_fn=resources.preexec_die_with_parent(),
+        )
+        self.procs["candump"] = Proc("candump", cd, out / "logs" / "candump.log")
+        self.procs["candump"].expected_exit = True
+        self.procs["candump"].ready.set()
+
+    def start_all(self, plan: _Plan, actuator_ecus: str) -> None:
+        """Every node of the run, each on the bus and waiting for START when this returns."""
+        if (
+            plan.env_bus.get("CAN_INTERFACE") == "socketcan"
+            and shutil.which("candump")
+            and not plan.virtual
+        ):
+            self.start_candump(plan.env_bus)
+        if stallmon.enabled() and not plan.virtual:  # first in, last out: it witnesses the run
+            self.start("stallmon")
+        for role in _roles(plan.full, actuator_ecus):
+            self.start(role)
+        if plan.bad_at is not None:
+            self.start("inject", ["--at", str(plan.bad_at)])
+        if plan.attacks_at is not None:
+            self.start("inject", ["--at", str(plan.attacks_at), "--attacks"])
+        if plan.flood is not None:
+            self.start("inject", ["--at", str(plan.flood[0]), "--flood-until", str(plan.flood[1])])
+        _wait_ready(list(self.procs.values()))
+
+    def stop(self) -> None:
+        """The end of a run: STOP to the bench (real time), then every node in turn, the
+        stall monitor last; a node that exits with an error fails the run."""
+        procs = self.procs
+        if self.vm is None:
             procs["bench"].popen.stdin.write("stop\n")  # type: ignore[union-attr]
         procs["bench"].popen.stdin.close()  # type: ignore[union-attr]
         if "candump" in procs:
@@ -438,13 +400,163 @@ def run_emulation(
                     f"the {_name(pr.role)} exited with code {pr.popen.returncode}"
                     f"{pr.cause()}\n{pr.tail()}"
                 )
+
+
+def _run_nodes(
+    nodes: _Nodes, sc: Scenario, plan: _Plan, rec: outcome.Progress, progress: bool
+) -> None:
+    """The scene, from START to the rig's last step: the clock master in virtual time,
+    else the bench's START and the supervision loop in real time."""
+    procs, say = nodes.procs, nodes.say
+    say(
+        f"can-hil run: {len(procs)} processes ready; running {sc.describe()} in "
+        + ("virtual time (lock-step)" if plan.virtual else "real time")
+    )
+    if nodes.vm is not None:  # the clock master runs the nodes to their end
+        rec.start_virtual(START_NS + round(LEAD_S * 1e9))
+        faults = _faults(nodes.vm, procs, nodes.start, say, plan.kill_at, plan.restart_at)
+        _run_virtual(nodes.vm, sc, say if progress else None, faults, procs)
+        return
+    procs["bench"].popen.stdin.write("start\n")  # type: ignore[union-attr]
+    procs["bench"].popen.stdin.flush()  # type: ignore[union-attr]
+    _supervise(nodes, sc, plan, rec, progress)
+
+
+def _supervise(
+    nodes: _Nodes, sc: Scenario, plan: _Plan, rec: outcome.Progress, progress: bool
+) -> None:
+    """Real time: watch the run until the rig is done, injecting the planned faults at
+    their scene times; a node that dies fails the run."""
+    procs, say = nodes.procs, nodes.say
+    kill_at, restart_at, test_stalls = plan.kill_at, plan.restart_at, list(plan.test_stalls)
+    t0 = time.monotonic() + 0.5
+    rec.t0_monotonic = t0
+    end = t0 + sc.duration_s
+    killed = restarted = False
+    last_print = 0.0
+    while True:
+        t = time.monotonic()
+        scene = t - t0
+        if kill_at is not None and not killed and scene >= kill_at:
+            procs["sensor"].expected_exit = True
+            procs["sensor"].popen.kill()
+            killed = True
+            say(f"can-hil run: injected fault: killed the sensor ECU at {scene:.2f} s")
+        if restart_at is not None and killed and not restarted and scene >= restart_at:
+            nodes.start("sensor").restarted = True
+            restarted = True
+            say(f"can-hil run: restarted the sensor ECU at {scene:.2f} s")
+        for st in [s for s in test_stalls if scene >= s[1]]:
+            _stall(procs, *st, say)
+            test_stalls.remove(st)
+        _check_alive(procs, t < end - 0.05)
+        if procs["rig"].popen.poll() == 0 and t >= end:
+            break
+        if t > end + 15:
+            raise RunFailed("the rig did not finish within 15 s of the scenario's end")
+        if progress and t - last_print >= 1.0 and scene > 0:
+            say(f"  scene time {min(scene, sc.duration_s):5.1f} / {sc.duration_s:.1f} s")
+            last_print = t
+        time.sleep(0.05)
+
+
+def run_emulation(
+    sc: Scenario,
+    ctrl: Controller,
+    ctrl_spec: str,
+    out: Path,
+    *,
+    interface: str | None = None,
+    channel: str | None = None,
+    law: str = "numpy",
+    inject: list[str] | None = None,
+    speed_kmh: float | None = None,
+    fault: str | None = None,
+    scenario_spec: str = "bump",
+    progress: bool = True,
+    secoc_key: bytes | None = None,
+    vehicle_argv: list[str] | None = None,
+    actuator_ecus: str = "one",
+    budget: verdict.Budget | None = None,
+    clock: str = "real-time",
+) -> dict:
+    """Run the scenario through the node processes; the summary (summarize, or
+    summarize_vehicle), with the real-time verdict against `budget` (verdict.Budget()
+    when None) in its `realtime` key.
+
+    Stages: the plan (every refusal before anything starts), the folder, what the run
+    owns on the machine (namespace, shared memory, its claim), the nodes started, the
+    scene run, the nodes stopped; whatever happens, what it owns is released and a run
+    that stopped says so in its folder; then the summary."""
+    plan = _plan(sc, ctrl, inject, secoc_key, actuator_ecus, interface, channel, clock)
+    _clear_folder(out)
+    shm = f"canhil-{os.getpid()}-{secrets.token_hex(3)}"
+    args = {
+        "scenario": scenario_spec,
+        "duration": sc.duration_s,
+        "seed": sc.seed,
+        "speed_kmh": speed_kmh,
+        "fault": fault,
+        "out": out,
+        "shm": shm,
+        "controller": ctrl_spec,
+        "law": law,
+        "run_id": secrets.randbelow(65536),
+        "canbus": plan.bus_analysis is not None,
+        "full": plan.full,
+        "vehicle_argv": list(vehicle_argv or []),
+    }
+    # every node dies with this process (emulator/resources.py)
+    env = {
+        **os.environ,
+        **plan.env_bus,
+        "PYTHONUNBUFFERED": "1",
+        resources.PARENT_ENV: str(os.getpid()),
+    }
+    reclaimed = resources.reclaim()
+    if reclaimed:
+        print(reclaimed, file=sys.stderr, flush=True)
+    ns = PrivateNetns() if plan.need_ns else None
+    claim = resources.Claim(ns.name if ns else None, shm, out)
+    claim.write()
+    io = RigIO(shm, create=True)
+    vm = VirtualMaster() if plan.virtual else None
+    say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else (lambda m: None)
+    nodes = _Nodes(out, args, env, ns, vm, say)
+    old_term = signal.signal(signal.SIGTERM, _raise_interrupt)
+    t_start = time.monotonic()
+    # how far the run got, for the record of a run that stopped (emulator/outcome.py)
+    rec = outcome.Progress(clock=clock, duration_s=sc.duration_s)
+    if vm is not None:
+        rec.virtual_now = lambda: vm.T
+    desc = plan.desc
+    try:
+        if ns is not None:
+            ns.create()
+        # what this run owns on the machine, so a user (or a test beside other runs)
+        # can tell its namespace and shared-memory block from another run's
+        outcome.write_atomic(
+            out / "logs" / "resources.json",
+            json.dumps({"pid": os.getpid(), "netns": ns.name if ns else None, "shm": shm}) + "\n",
+        )
+        if ns is not None:
+            desc = (
+                f"{plan.env_bus.get('CAN_INTERFACE')} {plan.env_bus.get('CAN_CHANNEL', '')} "
+                f"in private network namespace {ns.name}"
+            )
+        say(f"can-hil run: bus {desc}")
+        for line in plan.bus_analysis or []:
+            say(f"can-hil run: {line}")
+        nodes.start_all(plan, actuator_ecus)
+        _run_nodes(nodes, sc, plan, rec, progress)
+        nodes.stop()
     except KeyboardInterrupt:
         rec.stop("interrupted", f"interrupted by {_SIGNAL_SEEN[0]}")
-        _abort(procs)
+        _abort(nodes.procs)
         raise
     except RunFailed as exc:
         rec.stop("aborted", str(exc).split("\n")[0])
-        _abort(procs)
+        _abort(nodes.procs)
         raise
     except BaseException as exc:
         rec.stop("aborted", f"{type(exc).__name__}: {exc}")
@@ -452,7 +564,7 @@ def run_emulation(
     finally:
         signal.signal(signal.SIGTERM, old_term)
         try:
-            _terminate(procs)
+            _terminate(nodes.procs)
             if ns is not None:
                 ns.delete()
         finally:
@@ -460,7 +572,24 @@ def run_emulation(
             claim.release()
             if rec.outcome is not None:  # stopped: the folder says what it holds, and why
                 outcome.write_stopped(out, rec, desc, say=lambda m: print(m, file=sys.stderr))
-    wall = time.monotonic() - t_start
+    return _summary(sc, ctrl, out, plan.full, law, desc, time.monotonic() - t_start, budget,
+                    clock, rec)  # fmt: skip
+
+
+def _summary(
+    sc: Scenario,
+    ctrl: Controller,
+    out: Path,
+    full: bool,
+    law: str,
+    desc: str,
+    wall: float,
+    budget: verdict.Budget | None,
+    clock: str,
+    rec: outcome.Progress,
+) -> dict:
+    """The completed run's summary.json (summarize, or summarize_vehicle), written
+    atomically; a disk that fails it makes the run an aborted one, recorded as such."""
     try:
         if full:
             from can_hil.emulator.vehicle_summary import summarize_vehicle
