@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from can_hil.can import buslog
-from can_hil.emulator import delivery, stallmon
+from can_hil.emulator import delivery, stallmon, verdict
 from rt_verdict import check_exit, require_real_time
 
 pytestmark = pytest.mark.vcan
@@ -172,6 +172,19 @@ def test_hil_result_agrees_with_offline(bump):
     assert s["rms_accel_mps2"] < s["passive_rms_accel_mps2"]
     rig = np.load(out / "rig.npz")
     assert rig["t"].size == round(10.0 / s["step_s"])
+
+
+def test_virtual_time_on_vcan_equals_its_replay(vcan_channel, tmp_path):
+    """The same processes on the real vcan0 in lock-step virtual time: the guest's coarse
+    timers and the host's load cannot move a step, so the run equals the offline replay
+    of its own network events and delivers every frame in [tau_m, tau_M]."""
+    p, s = run(vcan_channel, tmp_path, "--clock", "virtual", "--duration", "4")
+    assert p.returncode == 0 and s["realtime"]["verdict"] == verdict.VIRTUAL, s["realtime"]
+    c = s["bus_checks"]
+    assert c["lost"] == 0 and c["delays_out_of_bounds"] == 0 and c["in_order"], c
+    assert s["replay"]["unmatched"] == 0, s["replay"]
+    assert abs(s["rms_vs_replay_percent"]) < 1e-7, s["replay"]
+    assert abs(s["rms_vs_offline_percent"]) < 5.0, s["rms_vs_offline_percent"]
 
 
 def test_fault_injection_on_vcan(vcan_channel, tmp_path):
